@@ -1,0 +1,150 @@
+"""The ``dvfgeo`` command line (click); subcommands share option definitions."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import warnings
+from functools import wraps
+
+import click
+
+from . import __version__
+from .errors import DvfGeoError
+
+# ---------------------------------------------------------------- shared options
+
+
+def overwrite_option(f):
+    """``--overwrite``: replace existing outputs."""
+    return click.option("--overwrite", is_flag=True, help="Replace existing outputs.")(f)
+
+
+def progress_options(f):
+    """``--quiet`` and ``--progress``; passes a ``progress`` reporter to the command."""
+    @click.option("--quiet", "-q", is_flag=True, help="Print nothing but errors and results.")
+    @click.option("--progress", "progress_mode", type=click.Choice(["bar", "json", "none"]),
+                  default=None, help="Progress display on stderr (json: one JSON object per "
+                  "line, for scripts and the QGIS plugin). Default: bar on a terminal.")
+    @wraps(f)
+    def wrapper(*args, quiet: bool, progress_mode: str | None, **kwargs):
+        from .progress import Progress
+
+        mode = progress_mode or ("none" if quiet or not sys.stderr.isatty() else "bar")
+        return f(*args, progress=Progress(mode), quiet=quiet, **kwargs)
+    return wrapper
+
+
+def dvf_option(f):
+    """``--dvf``: a displacement file written by ``dvfgeo run``."""
+    return click.option("--dvf", required=True, type=click.Path(dir_okay=False),
+                        help="Displacement file (displacements.laz).")(f)
+
+
+def max_displacement_option(f):
+    """``--max-displacement``: the largest displacement looked for."""
+    return click.option("--max-displacement", type=click.FloatRange(min=0, min_open=True),
+                        default=10.0, show_default=True,
+                        help="Largest expected displacement (m).")(f)
+
+
+# ---------------------------------------------------------------- the group
+
+
+class _Group(click.Group):
+    """Turns dvf-geo errors into one line on stderr and a non-zero exit."""
+
+    def invoke(self, ctx):
+        debug = bool(os.environ.get("DVFGEO_DEBUG"))
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("default")
+                warnings.formatwarning = lambda m, c, *a, **k: f"dvfgeo: warning: {m}\n"
+                return super().invoke(ctx)
+        except DvfGeoError as exc:
+            if debug:
+                raise
+            click.echo(f"dvfgeo: error: {exc}", err=True)
+            sys.exit(exc.exit_code)
+        except (click.exceptions.Exit, click.ClickException, click.Abort):
+            raise
+        except KeyboardInterrupt:
+            click.echo("dvfgeo: interrupted", err=True)
+            sys.exit(130)
+        except Exception as exc:  # an internal error: still one line unless debugging
+            if debug:
+                raise
+            text = " ".join(str(exc).split())
+            click.echo(f"dvfgeo: internal error: {type(exc).__name__}: {text} "
+                       "(set DVFGEO_DEBUG=1 for the traceback)", err=True)
+            sys.exit(3)
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="dvfgeo")
+def main() -> None:
+    """dvf-geo: dense 3D displacement fields from two epochs of TLS scans and images."""
+
+
+@main.command()
+@click.argument("out", type=click.Path(file_okay=False))
+@click.option("--preset", type=click.Choice(["small", "medium", "large"]), default="small",
+              show_default=True, help="Scene size (source points: 150k, 500k, 2.2M).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
+@click.option("--pose-error-px", type=click.FloatRange(min=0), default=2.0, show_default=True,
+              help="Error of the written camera poses, in pixels.")
+@overwrite_option
+@progress_options
+def simulate(out, preset, seed, pose_error_px, overwrite, progress, quiet):
+    """Generate a simulated two-epoch TLS scene with images and ground truth in OUT."""
+    from .simulate import simulate as _simulate
+
+    info = _simulate(out, preset, seed, pose_error_px, overwrite, progress)
+    if not quiet:
+        click.echo(f"{out}: {info['points']['source']} source and {info['points']['target']} "
+                   f"target points, {info['images_per_epoch']} images per epoch, "
+                   f"mean resolution {info['mean_resolution_m']:.3f} m, "
+                   f"{info['timings_s']['total']:.1f} s")
+
+
+@main.command()
+@dvf_option
+@click.option("--truth", required=True, type=click.Path(file_okay=False),
+              help="Folder of a simulated scene (dvfgeo simulate).")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False),
+              help="Also write the scores to this JSON file.")
+def evaluate(dvf, truth, json_path):
+    """Score a displacement field against a simulated scene's ground truth."""
+    from .evaluate import evaluate as _evaluate, format_table
+    from .runinfo import write_json
+
+    report = _evaluate(dvf, truth)
+    click.echo(format_table(report))
+    if json_path:
+        write_json(json_path, report)
+
+
+@main.command()
+@click.option("--source", required=True, type=click.Path(dir_okay=False),
+              help="Epoch 1 point cloud (LAS/LAZ/COPC/PLY).")
+@click.option("--target", required=True, type=click.Path(dir_okay=False),
+              help="Epoch 2 point cloud.")
+@click.option("--out", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--method", type=click.Choice(["c2c"]), default="c2c", show_default=True,
+              help="Estimator (c2c: nearest target point).")
+@max_displacement_option
+@overwrite_option
+@progress_options
+def run(source, target, out, method, max_displacement, overwrite, progress, quiet):
+    """Estimate the displacement field from SOURCE to TARGET."""
+    from .run import run as _run
+
+    info = _run(source, target, out, method, max_displacement, overwrite, progress)
+    if not quiet:
+        click.echo(json.dumps({k: info[k] for k in ("method", "counts", "coverage",
+                                                    "timings_s")}))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
