@@ -135,7 +135,7 @@ def write_las(path: str | os.PathLike, cloud: PointCloud,
 
     The input's scale, offset, CRS, standard dimensions and extra-bytes dimensions are
     kept; ``extra`` adds scalar extra-bytes dimensions (their dtype is kept, e.g.
-    float64 with NaN for "no value").
+    float64 with NaN for "no value") and replaces the cloud's own of the same name.
 
     Parameters
     ----------
@@ -161,13 +161,14 @@ def write_las(path: str | os.PathLike, cloud: PointCloud,
     header.offsets = cloud.offset
     _check_quantisation(cloud, path)
     standard = set(header.point_format.dimension_names)
+    own = {k: v for k, v in cloud.dims.items() if k not in extra}
     params = []
-    for name, arr in cloud.dims.items():
+    for name, arr in own.items():
         if name in cloud.dim_meta and name not in standard:
             meta = cloud.dim_meta[name]
             params.append(laspy.ExtraBytesParams(name, arr.dtype, description=meta.description))
     for name, arr in extra.items():
-        if name in standard or name in cloud.dims:
+        if name in standard:
             raise PointCloudError(f"extra dimension {name!r} clashes with an existing one", path)
         if len(arr) != len(cloud):
             raise ValueError(f"extra dimension {name!r} has {len(arr)} values for {len(cloud)}")
@@ -188,7 +189,7 @@ def write_las(path: str | os.PathLike, cloud: PointCloud,
     if cloud.classification is not None:
         las.classification = cloud.classification
     names = set(las.point_format.dimension_names)
-    for name, arr in cloud.dims.items():
+    for name, arr in own.items():
         if name in names:
             las[name] = arr
         elif name == "scan_angle_rank":  # LAS <= 1.3 degrees -> 1.4 units of 0.006 degrees

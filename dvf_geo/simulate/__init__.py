@@ -107,7 +107,7 @@ def _write_epoch_cloud(path: Path, s, origin: np.ndarray, crs: CRS) -> PointClou
     return cloud
 
 
-def simulate(out_dir: str | os.PathLike, preset: str = "small", seed: int = 0,
+def simulate(out_dir: str | os.PathLike, preset: str | Preset = "small", seed: int = 0,
              pose_error_px: float = 2.0, overwrite: bool = False,
              progress=None) -> dict:
     """Generate a two-epoch scene with images and ground truth into ``out_dir``.
@@ -118,7 +118,7 @@ def simulate(out_dir: str | os.PathLike, preset: str = "small", seed: int = 0,
         Output folder; it must not exist unless ``overwrite``. The scene is built in a
         temporary sibling folder and renamed when complete.
     preset
-        One of :data:`PRESETS`.
+        A name in :data:`PRESETS`, or a :class:`Preset`.
     seed
         Random seed: the same seed gives the same scene.
     pose_error_px
@@ -133,7 +133,11 @@ def simulate(out_dir: str | os.PathLike, preset: str = "small", seed: int = 0,
     dict
         The scene description also written to ``scene.json``.
     """
-    if preset not in PRESETS:
+    if isinstance(preset, Preset):
+        params, name = preset, "custom"
+    elif preset in PRESETS:
+        params, name = PRESETS[preset], preset
+    else:
         raise InputError(f"unknown preset {preset!r} (choose {', '.join(PRESETS)})")
     out = Path(out_dir)
     if out.exists() and not overwrite:
@@ -142,7 +146,7 @@ def simulate(out_dir: str | os.PathLike, preset: str = "small", seed: int = 0,
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     try:
-        info = _generate(tmp, PRESETS[preset], preset, seed, pose_error_px, progress)
+        info = _generate(tmp, params, name, seed, pose_error_px, progress)
         if out.exists():
             shutil.rmtree(out)
         os.replace(tmp, out)

@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# Install everything (idempotent), then run the main job end to end on an embedded
+# default: a simulated small two-epoch scene, its displacement field, and the scores.
+# Usage: bash scripts/demo.sh [OUT_DIR]   (default: demo/)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/install.sh
+OUT=${1:-demo}
+DVF=.venv/bin/dvfgeo
+$DVF simulate "$OUT/scene" --preset small --seed 0 --overwrite
+echo "== reference field 1: the ground truth itself (must score perfectly)"
+$DVF evaluate --dvf "$OUT/scene/truth.laz" --truth "$OUT/scene" --json "$OUT/score-truth.json"
+echo "== reference field 2: C2C nearest-neighbour vectors"
+$DVF run --source "$OUT/scene/source.laz" --target "$OUT/scene/target.laz" \
+  --out "$OUT/c2c" --method c2c --overwrite
+$DVF evaluate --dvf "$OUT/c2c/displacements.laz" --truth "$OUT/scene" --json "$OUT/score-c2c.json"
