@@ -45,8 +45,8 @@ def dvf_option(f):
 def max_displacement_option(f):
     """``--max-displacement``: the largest displacement looked for."""
     return click.option("--max-displacement", type=click.FloatRange(min=0, min_open=True),
-                        default=10.0, show_default=True,
-                        help="Largest expected displacement (m).")(f)
+                        default=None, help="Largest expected displacement (m; default 10 or "
+                        "the configuration file's).")(f)
 
 
 # ---------------------------------------------------------------- the group
@@ -131,19 +131,26 @@ def evaluate(dvf, truth, json_path):
 @click.option("--target", required=True, type=click.Path(dir_okay=False),
               help="Epoch 2 point cloud.")
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Output folder.")
-@click.option("--method", type=click.Choice(["c2c"]), default="c2c", show_default=True,
-              help="Estimator (c2c: nearest target point).")
+@click.option("--mode", type=click.Choice(["3d"]), default=None,
+              help="Matching sources (default: 3d).")
+@click.option("--method", type=click.Choice(["dvf", "c2c"]), default="dvf", show_default=True,
+              help="dvf: the fusion method's engine; c2c: nearest target point (baseline).")
+@click.option("--config", "config_path", type=click.Path(dir_okay=False),
+              help="TOML configuration file (see dvf_geo.config).")
 @max_displacement_option
 @overwrite_option
 @progress_options
-def run(source, target, out, method, max_displacement, overwrite, progress, quiet):
+def run(source, target, out, mode, method, config_path, max_displacement, overwrite,
+        progress, quiet):
     """Estimate the displacement field from SOURCE to TARGET."""
+    from .config import load_config
     from .run import run as _run
 
-    info = _run(source, target, out, method, max_displacement, overwrite, progress)
+    cfg = load_config(config_path, max_displacement=max_displacement, mode=mode)
+    info = _run(source, target, out, cfg, method, overwrite, progress, progress.log)
     if not quiet:
-        click.echo(json.dumps({k: info[k] for k in ("method", "counts", "coverage",
-                                                    "timings_s")}))
+        click.echo(json.dumps({k: info[k] for k in ("method", "counts", "coverage")}
+                              | {"total_s": info["timings_s"]["total"]}))
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -14,3 +14,7 @@ echo "== reference field 2: C2C nearest-neighbour vectors"
 $DVF run --source "$OUT/scene/source.laz" --target "$OUT/scene/target.laz" \
   --out "$OUT/c2c" --method c2c --overwrite
 $DVF evaluate --dvf "$OUT/c2c/displacements.laz" --truth "$OUT/scene" --json "$OUT/score-c2c.json"
+echo "== dvf-geo 3d mode"
+$DVF run --source "$OUT/scene/source.laz" --target "$OUT/scene/target.laz" \
+  --out "$OUT/dvf3d" --mode 3d --overwrite
+$DVF evaluate --dvf "$OUT/dvf3d/displacements.laz" --truth "$OUT/scene" --json "$OUT/score-dvf3d.json"

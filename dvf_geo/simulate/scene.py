@@ -93,9 +93,11 @@ def _grid_triangles(ny: int, nx: int) -> np.ndarray:
     return np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])]).astype(np.int32)
 
 
-def _noise_grid(ny: int, nx: int, beta: float, rng, min_period: float) -> np.ndarray:
+def _noise_grid(ny: int, nx: int, beta: float, rng, min_period: float,
+                max_period: float | None = None) -> np.ndarray:
     size = int(2 ** np.ceil(np.log2(max(nx, ny))))
-    return fractal_noise(size, beta, rng, min_period=min_period)[:ny, :nx].astype(np.float64)
+    field = fractal_noise(size, beta, rng, min_period, max_period)[:ny, :nx]
+    return field.astype(np.float64)
 
 
 def _rot_z(theta: float) -> np.ndarray:
@@ -133,8 +135,9 @@ def build_scene(width: float, length: float, grid: float, rng: np.random.Generat
     slope = np.tan(np.deg2rad(rng.uniform(28.0, 36.0)))
     trend = Y * slope + 0.06 * length * (Y / length) ** 2
     low = 2.5 * _noise_grid(ny, nx, 4.0, rng, 20.0 / grid)
-    mid = 0.30 * _noise_grid(ny, nx, 3.0, rng, 1.5 / grid)
-    fine = 0.04 * _noise_grid(ny, nx, 2.5, rng, 2.0)
+    # Surface roughness in bands, as on debris and rock: metre-scale relief and stones.
+    mid = 0.25 * _noise_grid(ny, nx, 3.0, rng, 1.2 / grid, 10.0 / grid)
+    fine = 0.06 * _noise_grid(ny, nx, 2.0, rng, 2.0, 1.5 / grid)
     smooth = trend + low
 
     jit = lambda s: rng.uniform(-s, s)  # noqa: E731
@@ -144,9 +147,14 @@ def build_scene(width: float, length: float, grid: float, rng: np.random.Generat
                     a=0.34 * slide["a"], b=0.30 * slide["b"], angle=jit(0.5))
     snow = dict(cx=slide["cx"] + 0.42 * slide["a"], cy=slide["cy"] + 0.2 * slide["b"],
                 a=0.34 * slide["a"], b=0.30 * slide["b"], angle=jit(0.5))
-    # Geometry-poor patch: roughness removed, only the smooth trend is left.
-    w_flat = _smoothstep((1.25 - _ellipse_r(X, Y, geo_poor)) / 0.25)
-    heights = smooth + (1.0 - w_flat) * (mid + fine)
+    # Geometry-poor patch: a smooth plane (the best-fitting plane of the smooth surface).
+    r_geo = _ellipse_r(X, Y, geo_poor)
+    w_flat = _smoothstep((1.25 - r_geo) / 0.25)
+    inside = r_geo < 1.25
+    A = np.column_stack([X[inside], Y[inside], np.ones(inside.sum())])
+    coef = np.linalg.lstsq(A, smooth[inside], rcond=None)[0]
+    plane = coef[0] * X + coef[1] * Y + coef[2]
+    heights = (1.0 - w_flat) * (smooth + mid + fine) + w_flat * plane
 
     # Slide displacement: downslope along the smooth surface, tapering to zero at the rim.
     gy, gx = np.gradient(smooth, grid)

@@ -11,7 +11,7 @@ SNOW = np.array([0.90, 0.91, 0.93], dtype=np.float32)
 
 
 def fractal_noise(size: int, beta: float, rng: np.random.Generator,
-                  min_period: float = 2.0) -> np.ndarray:
+                  min_period: float = 2.0, max_period: float | None = None) -> np.ndarray:
     """Return periodic 2-D noise with a 1/f^beta power spectrum, zero mean, unit std.
 
     Parameters
@@ -24,12 +24,16 @@ def fractal_noise(size: int, beta: float, rng: np.random.Generator,
         Random generator.
     min_period
         Shortest wavelength kept, in cells.
+    max_period
+        Longest wavelength kept, in cells (None: all).
     """
     fy = np.fft.fftfreq(size)[:, None]
     fx = np.fft.rfftfreq(size)[None, :]
     f = np.hypot(fx, fy)
     amp = np.zeros_like(f)
     keep = (f > 0) & (f <= 1.0 / min_period)
+    if max_period is not None:
+        keep &= f >= 1.0 / max_period
     amp[keep] = f[keep] ** (-beta / 2.0)
     spec = amp * (rng.standard_normal(f.shape) + 1j * rng.standard_normal(f.shape))
     field = np.fft.irfft2(spec, s=(size, size))

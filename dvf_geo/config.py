@@ -1,0 +1,290 @@
+"""The typed run configuration: the paper's defaults, loadable from TOML, recorded in run.json.
+
+A TOML file mirrors the sections below; every key is optional::
+
+    max_displacement = 5.0
+    [partition]
+    nested = true
+    [refinement]
+    thresholds = "reference"     # or "paper", or set delta1/delta2
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import ConfigError
+
+#: The MADD thresholds (delta1 in m, delta2 as a share of pairs) of the paper and of the
+#: authors' reference implementation.
+MADD_PRESETS = {"paper": (1.5, 0.1), "reference": (0.5, 0.15)}
+
+
+@dataclass
+class TilingConfig:
+    """Recursive bisection of the epochs into tile pairs."""
+
+    max_points_per_tile: int = 1_000_000
+    #: Growth of each tile's context beyond its core (m); None: the maximum displacement.
+    margin: float | None = None
+
+
+@dataclass
+class SamplingConfig:
+    """Resolution and adaptive voxel downsampling."""
+
+    #: Voxel edge as a multiple of the tile's mean scan resolution.
+    voxel_factor: float = 1.0
+    #: Points sampled to estimate the mean scan resolution of a tile.
+    resolution_sample: int = 100_000
+
+
+@dataclass
+class PartitionConfig:
+    """Superpoint partition in three levels (pgeof features + cut pursuit ``cp_d0_dist``)."""
+
+    k_features: int = 20
+    k_graph: int = 10
+    #: Cut-pursuit regularisation of levels 1, 2, 3 (increasing: coarser patches).
+    regularization: tuple[float, float, float] = (1.5, 3.0, 10.0)
+    #: Weight of the (voxel-scaled) coordinates in the features, per level; with the
+    #: regularisation it sets the patch size (about 60, 230 and 1000 voxels).
+    spatial_weight: tuple[float, float, float] = (0.1, 0.05, 0.03)
+    #: Weight of the grey value (when colours exist).
+    grey_weight: float = 1.0
+    #: Cut level l on level l-1's components (True) or each level on the points (False).
+    nested: bool = False
+    min_patch_points: int = 10
+    iterations: int = 15
+
+
+@dataclass
+class DescriptorConfig:
+    """3D point descriptors."""
+
+    #: "fpfh" (Open3D) or a registered learned descriptor.
+    name: str = "fpfh"
+    normal_radius_factor: float = 3.0
+    feature_radius_factor: float = 8.0
+    max_nn: int = 100
+    #: Descriptors are computed on keypoints: a voxel grid of this many voxels.
+    keypoint_factor: float = 2.0
+    #: Checkpoint file of a learned descriptor.
+    checkpoint: str | None = None
+
+
+@dataclass
+class CoarseConfig:
+    """Coarse patch matching from 3D."""
+
+    #: Pooling of point descriptors into patch descriptors: "mean" or "max".
+    pooling: str = "mean"
+    #: Nearest feature neighbours kept per source keypoint (within max displacement).
+    k_point_matches: int = 2
+    #: Also propose, per source patch, the target patch most voted by point matches.
+    votes: bool = True
+    #: Per source patch, the centroid translations to its k most similar target patches
+    #: are tried as motion hypotheses too.
+    top_k: int = 3
+
+
+@dataclass
+class RefinementConfig:
+    """MADD isometry test of patch matches."""
+
+    enabled: bool = True
+    #: "paper" (1.5, 0.1) or "reference" (0.5, 0.15); delta1/delta2 override it.
+    thresholds: str = "reference"
+    delta1: float | None = None
+    delta2: float | None = None
+    #: Above this many point matches, MADD is computed on this many sampled pairs.
+    max_pairs: int = 4096
+
+    def deltas(self) -> tuple[float, float]:
+        """The (delta1, delta2) in force."""
+        d1, d2 = MADD_PRESETS[self.thresholds]
+        return (d1 if self.delta1 is None else self.delta1,
+                d2 if self.delta2 is None else self.delta2)
+
+
+@dataclass
+class FineConfig:
+    """Robust Kabsch (RANSAC) + point-to-point ICP per patch match."""
+
+    min_matches: int = 10
+    ransac_iterations: int = 128
+    #: RANSAC inlier distance as a multiple of the voxel size.
+    ransac_threshold_factor: float = 3.0
+    icp_iterations: int = 20
+    #: ICP correspondence distance as a multiple of the voxel size.
+    icp_distance_factor: float = 2.5
+    #: Also try "identity" (no motion) and "neighbours" (motions of adjacent patches).
+    hypotheses: tuple[str, ...] = ("matches", "identity", "neighbours")
+    #: A patch is valid if this share of its points lies within ``inlier_factor`` voxels
+    #: of the target after ICP, and their RMS distance is at most ``max_rmse_factor``
+    #: voxels.
+    min_inlier_fraction: float = 0.8
+    inlier_factor: float = 1.5
+    max_rmse_factor: float = 0.6
+    #: Reject fits that an in-plane shift of ``ambiguity_shift`` voxels hardly worsens
+    #: (flat or ridge-like patches, whose motion geometry cannot tell).
+    ambiguity_shift: float = 1.5
+    min_distinctiveness: float = 1.3
+    #: Points per patch used to score hypotheses.
+    score_points: int = 48
+    #: Rounds of propagating motions to adjacent patches.
+    propagation_rounds: int = 2
+
+
+@dataclass
+class RunConfig:
+    """Everything ``dvfgeo run`` needs; defaults follow the paper."""
+
+    max_displacement: float = 10.0
+    #: "3d", "2d" or "fusion" (images); None: fusion when images are given, else 3d.
+    mode: str | None = None
+    levels: tuple[int, ...] = (1, 2, 3)
+    seed: int = 0
+    tiling: TilingConfig = field(default_factory=TilingConfig)
+    sampling: SamplingConfig = field(default_factory=SamplingConfig)
+    partition: PartitionConfig = field(default_factory=PartitionConfig)
+    descriptor: DescriptorConfig = field(default_factory=DescriptorConfig)
+    coarse: CoarseConfig = field(default_factory=CoarseConfig)
+    refinement: RefinementConfig = field(default_factory=RefinementConfig)
+    fine: FineConfig = field(default_factory=FineConfig)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    def to_dict(self) -> dict:
+        """Plain JSON-ready dictionary."""
+        return dataclasses.asdict(self)
+
+    @property
+    def margin(self) -> float:
+        """Tile context margin in metres."""
+        m = self.tiling.margin
+        return self.max_displacement if m is None else m
+
+
+def validate(cfg: RunConfig) -> None:
+    """Raise :class:`ConfigError` for values outside their domain."""
+    checks = [
+        (cfg.max_displacement > 0, "max_displacement must be > 0"),
+        (cfg.mode in (None, "3d", "2d", "fusion"), "mode must be 3d, 2d or fusion"),
+        (len(cfg.levels) > 0 and set(cfg.levels) <= {1, 2, 3}, "levels must be among 1, 2, 3"),
+        (cfg.tiling.max_points_per_tile >= 1000, "tiling.max_points_per_tile must be >= 1000"),
+        (cfg.tiling.margin is None or cfg.tiling.margin >= 0, "tiling.margin must be >= 0"),
+        (cfg.sampling.voxel_factor > 0, "sampling.voxel_factor must be > 0"),
+        (len(cfg.partition.regularization) == 3 and min(cfg.partition.regularization) > 0,
+         "partition.regularization needs three values > 0"),
+        (len(cfg.partition.spatial_weight) == 3, "partition.spatial_weight needs three values"),
+        (cfg.partition.min_patch_points >= 3, "partition.min_patch_points must be >= 3"),
+        (cfg.descriptor.name in ("fpfh",) or cfg.descriptor.checkpoint is not None,
+         f"unknown descriptor {cfg.descriptor.name!r} (fpfh, or a learned one with a "
+         "checkpoint)"),
+        (cfg.coarse.pooling in ("mean", "max"), "coarse.pooling must be mean or max"),
+        (cfg.refinement.thresholds in MADD_PRESETS,
+         f"refinement.thresholds must be one of {', '.join(MADD_PRESETS)}"),
+        (cfg.fine.min_matches >= 3, "fine.min_matches must be >= 3"),
+        (set(cfg.fine.hypotheses) <= {"matches", "identity", "neighbours"}
+         and len(cfg.fine.hypotheses) > 0,
+         "fine.hypotheses must be among matches, identity, neighbours"),
+        (0 < cfg.fine.min_inlier_fraction <= 1, "fine.min_inlier_fraction must be in (0, 1]"),
+    ]
+    for ok, message in checks:
+        if not ok:
+            raise ConfigError(message)
+
+
+def _coerce(value, hint, where: str):
+    """Check/convert a TOML value against a type hint."""
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _coerce(value, a, where)
+            except ConfigError as exc:
+                errors.append(exc)
+        raise errors[0]
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where} must be a list")
+        inner = args[0] if args else object
+        if len(args) > 1 and args[1] is not Ellipsis and len(value) != len(args):
+            raise ConfigError(f"{where} must have {len(args)} values")
+        return tuple(_coerce(v, inner, where) for v in value)
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where} must be a number, not {value!r}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where} must be an integer, not {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false, not {value!r}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} must be a string, not {value!r}")
+        return value
+    return value
+
+
+def from_dict(data: dict, cls=RunConfig, where: str = ""):
+    """Build a configuration from a (TOML) dictionary, rejecting unknown keys."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(data) - names
+    if unknown:
+        raise ConfigError(f"unknown setting {where}{sorted(unknown)[0]!r}")
+    kwargs = {}
+    for key, value in data.items():
+        hint = hints[key]
+        if dataclasses.is_dataclass(hint):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{where}{key} must be a table")
+            kwargs[key] = from_dict(value, hint, f"{where}{key}.")
+        else:
+            kwargs[key] = _coerce(value, hint, f"{where}{key}")
+    return cls(**kwargs)
+
+
+def load_config(path: str | Path | None = None, **overrides) -> RunConfig:
+    """Load a TOML configuration file (or the defaults) and apply top-level overrides.
+
+    Raises
+    ------
+    ConfigError
+        The file is missing, not TOML, or holds unknown keys or wrong types; the message
+        names the file.
+    """
+    data: dict = {}
+    if path is not None:
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError("configuration file not found", path) from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"not a valid TOML file ({exc})", path) from None
+    data.update({k: v for k, v in overrides.items() if v is not None})
+    try:
+        return from_dict(data)
+    except ConfigError as exc:
+        if path is None:
+            raise
+        raise ConfigError(exc.message, path) from None

@@ -1,0 +1,213 @@
+"""Fine matching: robust Kabsch (RANSAC) and point-to-point ICP, batched over patches.
+
+Every function works on many groups (patch matches or motion hypotheses) at once with
+segment sums and batched 3x3 SVDs: no Python loop runs over points or patches.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def kabsch(p: np.ndarray, q: np.ndarray, group: np.ndarray, n: int,
+           weight: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Least-squares rigid motions q ~ R p + t per group.
+
+    Returns
+    -------
+    R, t, ok
+        (n, 3, 3), (n, 3) and (n,) bool (False where fewer than 3 weighted points).
+    """
+    w = np.ones(len(p)) if weight is None else weight.astype(np.float64)
+    W = np.bincount(group, w, minlength=n)
+    ok = W >= 3
+    Wd = np.where(ok, W, 1.0)
+    mp = np.column_stack([np.bincount(group, w * p[:, k], minlength=n) for k in range(3)]) / Wd[:, None]
+    mq = np.column_stack([np.bincount(group, w * q[:, k], minlength=n) for k in range(3)]) / Wd[:, None]
+    pc, qc = p - mp[group], q - mq[group]
+    H = np.empty((n, 3, 3))
+    for a in range(3):
+        for b in range(3):
+            H[:, a, b] = np.bincount(group, w * pc[:, a] * qc[:, b], minlength=n)
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.einsum("nji,nkj->nik", Vt, U)))
+    d[d == 0] = 1.0
+    D = np.zeros((n, 3, 3))
+    D[:, 0, 0] = D[:, 1, 1] = 1.0
+    D[:, 2, 2] = d
+    R = np.einsum("nji,njk,nlk->nil", Vt, D, U)     # V D U^T
+    R[~ok] = np.eye(3)
+    t = mq - np.einsum("nij,nj->ni", R, mp)
+    t[~ok] = 0.0
+    return R, t, ok
+
+
+def apply(R: np.ndarray, t: np.ndarray, group: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Transform points by their group's motion."""
+    M = np.concatenate([R.reshape(-1, 9), t], axis=1)[group]   # one gather, (Q, 12)
+    out = np.empty_like(p)
+    for i in range(3):
+        out[:, i] = (M[:, 3 * i] * p[:, 0] + M[:, 3 * i + 1] * p[:, 1]
+                     + M[:, 3 * i + 2] * p[:, 2] + M[:, 9 + i])
+    return out
+
+
+def ransac(p: np.ndarray, q: np.ndarray, group: np.ndarray, n: int, iterations: int,
+           threshold: float, seed: int = 0, score_matches: int = 64,
+           chunk: int = 4_000_000) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """RANSAC over 3-point samples, then Kabsch on the inliers of the best sample.
+
+    Parameters
+    ----------
+    p, q
+        (M, 3) point matches; ``group`` (M,) their patch match in [0, n).
+    iterations
+        Samples drawn per group.
+    threshold
+        Inlier residual |R p + t - q| (m).
+    seed
+        Random seed.
+    score_matches
+        Matches per group (a random subset) on which samples are scored.
+    chunk
+        Most (hypothesis, match) residuals evaluated at once (bounds memory).
+
+    Returns
+    -------
+    R, t, inliers
+        Motions and the number of inlier matches per group (0: no estimate).
+    """
+    rng = np.random.default_rng(seed)
+    order = np.argsort(group, kind="stable")
+    p, q, group = p[order], q[order], group[order]
+    ptr = np.searchsorted(group, np.arange(n + 1))
+    size = np.diff(ptr)
+    R = np.tile(np.eye(3), (n, 1, 1))
+    t = np.zeros((n, 3))
+    live = np.flatnonzero(size >= 3)
+    if len(live) == 0:
+        return R, t, np.zeros(n, dtype=np.int64)
+    hyp_group = np.repeat(live, iterations)
+    k = len(hyp_group)
+    pick = (rng.random((k, 3)) * size[hyp_group][:, None]).astype(np.int64)
+    pick += ptr[hyp_group][:, None]
+    Rh, th, _ = kabsch(p[pick.ravel()], q[pick.ravel()], np.repeat(np.arange(k), 3), k)
+    # Score every hypothesis on (up to ``score_matches``) matches of its group, padded to a
+    # dense (groups, matches) block so the residuals are batched matrix products.
+    m = int(min(size.max(), score_matches))
+    slot = np.arange(m)
+    take = np.minimum(slot[None, :], size[live][:, None] - 1)
+    sub = (rng.random((len(live), m)) * size[live][:, None]).astype(np.int64)
+    idx = ptr[live][:, None] + np.where(size[live][:, None] > m, sub, take)
+    valid = slot[None, :] < size[live][:, None]
+    counts = np.zeros((len(live), iterations))
+    Rh = Rh.reshape(len(live), iterations, 3, 3)
+    th = th.reshape(len(live), iterations, 3)
+    per = max(1, chunk // (m * iterations))
+    for s in range(0, len(live), per):          # chunks of groups: bounded memory
+        sl = slice(s, s + per)
+        P = p[idx[sl]].transpose(0, 2, 1)[:, None]              # (g, 1, 3, m)
+        X = np.matmul(Rh[sl], P) + th[sl][..., None]          # (g, it, 3, m)
+        res = np.linalg.norm(X - q[idx[sl]].transpose(0, 2, 1)[:, None], axis=2)
+        counts[sl] = ((res <= threshold) & valid[sl][:, None]).sum(axis=2)
+    Rh = Rh.reshape(k, 3, 3)
+    th = th.reshape(k, 3)
+    best = np.argmax(counts, axis=1)
+    best_of = np.full(n, -1)
+    best_of[live] = best + np.arange(len(live)) * iterations
+    has = best_of[group] >= 0
+    res = np.full(len(p), np.inf)
+    res[has] = np.linalg.norm(apply(Rh, th, best_of[group[has]], p[has]) - q[has], axis=1)
+    w = res <= threshold
+    R2, t2, ok = kabsch(p, q, group, n, w.astype(np.float64))
+    R[ok], t[ok] = R2[ok], t2[ok]
+    inl = np.where(ok, np.bincount(group, w, minlength=n), 0).astype(np.int64)
+    return R, t, inl
+
+
+def icp(src: np.ndarray, group: np.ndarray, R: np.ndarray, t: np.ndarray, tree: cKDTree,
+        tgt: np.ndarray, iterations: int, max_distance: float,
+        inlier_distance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Point-to-point ICP of every group of source points against the target, together.
+
+    Parameters
+    ----------
+    src
+        (Q, 3) source points; ``group`` (Q,) their motion hypothesis.
+    R, t
+        Initial motions (H, 3, 3), (H, 3).
+    tree, tgt
+        KD-tree of the target points and the points.
+    iterations
+        ICP iterations.
+    max_distance
+        Correspondence distance.
+    inlier_distance
+        Distance counted as an inlier in the returned score.
+
+    Returns
+    -------
+    R, t, inlier_fraction, rmse
+        Refined motions, share of points within ``inlier_distance`` and the RMS distance
+        of those inliers, per hypothesis.
+    """
+    n = len(R)
+    R, t = R.copy(), t.copy()
+    for _ in range(iterations):
+        x = apply(R, t, group, src)
+        d, j = tree.query(x, k=1, distance_upper_bound=max_distance, workers=-1)
+        w = np.isfinite(d)
+        if not w.any():
+            break
+        jj = np.where(w, j, 0)
+        R2, t2, ok = kabsch(src, tgt[jj], group, n, w.astype(np.float64))
+        R[ok], t[ok] = R2[ok], t2[ok]
+    x = apply(R, t, group, src)
+    d, _ = tree.query(x, k=1, distance_upper_bound=inlier_distance, workers=-1)
+    inl = np.isfinite(d)
+    cnt = np.maximum(np.bincount(group, minlength=n), 1)
+    frac = np.bincount(group, inl, minlength=n) / cnt
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rmse = np.sqrt(np.bincount(group, np.where(inl, d, 0.0) ** 2, minlength=n)
+                       / np.bincount(group, inl, minlength=n))
+    return R, t, frac, rmse
+
+
+def ambiguity(src: np.ndarray, group: np.ndarray, normals: np.ndarray, R: np.ndarray,
+              t: np.ndarray, tree: cKDTree, tgt: np.ndarray, tgt_normals: np.ndarray,
+              shift: float, cap: float) -> np.ndarray:
+    """How distinct each group's fit is: RMS point-to-plane distance after an in-plane
+    shift over before.
+
+    Each group's points, moved by its motion, are shifted by ``shift`` along the four
+    in-plane directions of the group's mean surface; a flat or ridge-like surface fits about
+    as well after the shift (ratio near 1), a rough one much worse. Distances are measured
+    to the tangent plane of the nearest target point and capped at ``cap``.
+
+    Returns
+    -------
+    np.ndarray
+        (H,) smallest ratio over the four shifts (>= 0; large is distinct).
+    """
+    n = len(R)
+    x = apply(R, t, group, src)
+    nrm = np.column_stack([np.bincount(group, normals[:, k], minlength=n) for k in range(3)])
+    nrm = np.einsum("nij,nj->ni", R, nrm)
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True) + 1e-12
+    helper = np.where(np.abs(nrm[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+    t1 = np.cross(nrm, helper)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True) + 1e-12
+    t2 = np.cross(nrm, t1)
+
+    def rms(points):
+        _, j = tree.query(points, k=1, workers=-1)
+        d = np.minimum(np.abs(np.einsum("ij,ij->i", points - tgt[j], tgt_normals[j])), cap)
+        return np.sqrt(np.bincount(group, d * d, minlength=n)
+                       / np.maximum(np.bincount(group, minlength=n), 1))
+
+    base = np.maximum(rms(x), 1e-6)
+    ratio = np.full(n, np.inf)
+    for direction in (t1, -t1, t2, -t2):
+        ratio = np.minimum(ratio, rms(x + shift * direction[group]) / base)
+    return ratio
