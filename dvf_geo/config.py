@@ -39,7 +39,7 @@ class SamplingConfig:
     """Resolution and adaptive voxel downsampling."""
 
     #: Voxel edge as a multiple of the tile's mean scan resolution.
-    voxel_factor: float = 1.0
+    voxel_factor: float = 1.5
     #: Points sampled to estimate the mean scan resolution of a tile.
     resolution_sample: int = 100_000
 
@@ -69,8 +69,8 @@ class DescriptorConfig:
 
     #: "fpfh" (Open3D) or a registered learned descriptor.
     name: str = "fpfh"
-    normal_radius_factor: float = 3.0
-    feature_radius_factor: float = 8.0
+    normal_radius_factor: float = 2.5
+    feature_radius_factor: float = 6.0
     max_nn: int = 100
     #: Descriptors are computed on keypoints: a voxel grid of this many voxels.
     keypoint_factor: float = 2.0
@@ -121,6 +121,9 @@ class FineConfig:
     #: RANSAC inlier distance as a multiple of the voxel size.
     ransac_threshold_factor: float = 3.0
     icp_iterations: int = 20
+    #: "point_to_plane" (target normals; converges in a few iterations on natural surfaces,
+    #: see BENCHMARKS.md) or "point_to_point" (the paper's).
+    icp: str = "point_to_plane"
     #: ICP correspondence distance as a multiple of the voxel size.
     icp_distance_factor: float = 2.5
     #: Also try "identity" (no motion) and "neighbours" (motions of adjacent patches).
@@ -128,13 +131,13 @@ class FineConfig:
     #: A patch is valid if this share of its points lies within ``inlier_factor`` voxels
     #: of the target after ICP, and their RMS distance is at most ``max_rmse_factor``
     #: voxels.
-    min_inlier_fraction: float = 0.8
+    min_inlier_fraction: float = 0.7
     inlier_factor: float = 1.5
-    max_rmse_factor: float = 0.6
+    max_rmse_factor: float = 0.8
     #: Reject fits that an in-plane shift of ``ambiguity_shift`` voxels hardly worsens
     #: (flat or ridge-like patches, whose motion geometry cannot tell).
     ambiguity_shift: float = 1.5
-    min_distinctiveness: float = 1.3
+    min_distinctiveness: float = 1.2
     #: Points per patch used to score hypotheses.
     score_points: int = 48
     #: Rounds of propagating motions to adjacent patches.
@@ -196,6 +199,8 @@ def validate(cfg: RunConfig) -> None:
          and len(cfg.fine.hypotheses) > 0,
          "fine.hypotheses must be among matches, identity, neighbours"),
         (0 < cfg.fine.min_inlier_fraction <= 1, "fine.min_inlier_fraction must be in (0, 1]"),
+        (cfg.fine.icp in ("point_to_point", "point_to_plane"),
+         "fine.icp must be point_to_point or point_to_plane"),
     ]
     for ok, message in checks:
         if not ok:

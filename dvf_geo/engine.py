@@ -157,7 +157,7 @@ def _level(src: _Epoch, tgt: _Epoch, lev: int, matches: PointMatches, tree: cKDT
     st.update({"target_patches": int(lab_t.max() + 1), "coarse_matches": int(nc),
                "madd_accepted": int(keep.sum())})
 
-    scorer = _Scorer(src, lab_s, ns, tree, tgt.ds.xyz, fc, v, rng)
+    scorer = _Scorer(src, lab_s, ns, tree, tgt.ds.xyz, tgt.normals, fc, v, rng)
     scorer.score(*hyp.arrays())
     if "neighbours" in fc.hypotheses:
         pa, pb = _patch_adjacency(lab_s, src.neighbours)
@@ -170,7 +170,8 @@ def _level(src: _Epoch, tgt: _Epoch, lev: int, matches: PointMatches, tree: cKDT
     # final ICP of each patch's winning motion on all its voxels, then the validity tests
     vox = np.flatnonzero(lab_s >= 0)
     R, t, frac, rmse = icp(src.ds.xyz[vox], lab_s[vox], scorer.R, scorer.t, tree, tgt.ds.xyz,
-                           fc.icp_iterations, fc.icp_distance_factor * v, fc.inlier_factor * v)
+                           fc.icp_iterations, fc.icp_distance_factor * v, fc.inlier_factor * v,
+                           scorer.normals)
     amb = ambiguity(src.ds.xyz[vox], lab_s[vox], src.normals[vox], R, t, tree, tgt.ds.xyz,
                     tgt.normals, fc.ambiguity_shift * v, fc.inlier_factor * v)
     st["distinctiveness_quartiles"] = np.round(np.percentile(amb, [25, 50, 75]), 3).tolist()
@@ -190,7 +191,8 @@ class _Scorer:
     """Keeps the best motion of every source patch, scoring hypotheses by a short ICP."""
 
     def __init__(self, src: _Epoch, lab: np.ndarray, ns: int, tree: cKDTree,
-                 tgt_xyz: np.ndarray, fc, voxel: float, rng: np.random.Generator) -> None:
+                 tgt_xyz: np.ndarray, tgt_normals: np.ndarray, fc, voxel: float,
+                 rng: np.random.Generator) -> None:
         vox = np.flatnonzero(lab >= 0)
         rank = _rank_in_group(lab[vox], rng)
         sample = vox[rank < fc.score_points]
@@ -198,6 +200,7 @@ class _Scorer:
         self.sample = sample[order]
         self.ptr = np.searchsorted(lab[self.sample], np.arange(ns + 1))
         self.xyz, self.tree, self.tgt = src.ds.xyz, tree, tgt_xyz
+        self.normals = tgt_normals if fc.icp == "point_to_plane" else None
         self.centroid = np.column_stack([np.bincount(lab[vox], src.ds.xyz[vox, k], minlength=ns)
                                          for k in range(3)])
         self.centroid /= np.maximum(np.bincount(lab[vox], minlength=ns), 1)[:, None]
@@ -216,7 +219,7 @@ class _Scorer:
         start = np.repeat(np.cumsum(size) - size, size)
         pts = self.sample[np.repeat(self.ptr[patch], size) + np.arange(len(h)) - start]
         R2, t2, frac, rmse = icp(self.xyz[pts], h, R, t, self.tree, self.tgt, 5, self.dist,
-                                 self.inl)
+                                 self.inl, self.normals)
         sc = frac - 0.5 * np.nan_to_num(rmse, nan=self.inl) / self.inl
         order = np.lexsort((-sc, patch))
         first = np.ones(len(order), bool)

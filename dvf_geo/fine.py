@@ -126,10 +126,45 @@ def ransac(p: np.ndarray, q: np.ndarray, group: np.ndarray, n: int, iterations: 
     return R, t, inl
 
 
+def _plane_step(x: np.ndarray, q: np.ndarray, nq: np.ndarray, group: np.ndarray, n: int,
+                w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One linearised point-to-plane step per group: (dR, dt, ok) about group centroids."""
+    W = np.bincount(group, w, minlength=n)
+    ok = W >= 6
+    c = np.column_stack([np.bincount(group, w * x[:, k], minlength=n) for k in range(3)])
+    c /= np.where(ok, W, 1.0)[:, None]
+    xc = x - c[group]
+    A = np.hstack([np.cross(xc, nq), nq])                      # (Q, 6)
+    r = np.einsum("ij,ij->i", x - q, nq)
+    AtA = np.empty((n, 6, 6))
+    for i in range(6):
+        for j in range(i, 6):
+            AtA[:, i, j] = AtA[:, j, i] = np.bincount(group, w * A[:, i] * A[:, j], minlength=n)
+    Atb = np.column_stack([np.bincount(group, -w * A[:, i] * r, minlength=n) for i in range(6)])
+    reg = 1e-9 * np.trace(AtA, axis1=1, axis2=2)[:, None, None] + 1e-12
+    AtA = AtA + reg * np.eye(6)
+    xi = np.linalg.solve(AtA, Atb[..., None])[..., 0]
+    xi[~ok] = 0.0
+    w_rot = xi[:, :3]
+    theta = np.linalg.norm(w_rot, axis=1)
+    k = w_rot / np.maximum(theta, 1e-15)[:, None]
+    K = np.zeros((n, 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    dR = (np.eye(3) + np.sin(theta)[:, None, None] * K
+          + (1 - np.cos(theta))[:, None, None] * K @ K)
+    # x -> dR (x - c) + c + dt
+    dt = c + xi[:, 3:] - np.einsum("nij,nj->ni", dR, c)
+    return dR, dt, ok
+
+
 def icp(src: np.ndarray, group: np.ndarray, R: np.ndarray, t: np.ndarray, tree: cKDTree,
-        tgt: np.ndarray, iterations: int, max_distance: float,
-        inlier_distance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Point-to-point ICP of every group of source points against the target, together.
+        tgt: np.ndarray, iterations: int, max_distance: float, inlier_distance: float,
+        tgt_normals: np.ndarray | None = None
+        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """ICP of every group of source points against the target, all groups together.
+
+    Point-to-point (the paper) by default; point-to-plane when ``tgt_normals`` are given.
 
     Parameters
     ----------
@@ -145,6 +180,8 @@ def icp(src: np.ndarray, group: np.ndarray, R: np.ndarray, t: np.ndarray, tree: 
         Correspondence distance.
     inlier_distance
         Distance counted as an inlier in the returned score.
+    tgt_normals
+        (M, 3) unit normals of the target points, for point-to-plane ICP.
 
     Returns
     -------
@@ -161,7 +198,12 @@ def icp(src: np.ndarray, group: np.ndarray, R: np.ndarray, t: np.ndarray, tree: 
         if not w.any():
             break
         jj = np.where(w, j, 0)
-        R2, t2, ok = kabsch(src, tgt[jj], group, n, w.astype(np.float64))
+        if tgt_normals is None:
+            R2, t2, ok = kabsch(src, tgt[jj], group, n, w.astype(np.float64))
+        else:
+            dR, dt, ok = _plane_step(x, tgt[jj], tgt_normals[jj], group, n, w.astype(np.float64))
+            R2 = np.einsum("nij,njk->nik", dR, R)
+            t2 = np.einsum("nij,nj->ni", dR, t) + dt
         R[ok], t[ok] = R2[ok], t2[ok]
     x = apply(R, t, group, src)
     d, _ = tree.query(x, k=1, distance_upper_bound=inlier_distance, workers=-1)

@@ -1,0 +1,180 @@
+"""Engine building blocks: tiling, downsampling, partition, MADD, Kabsch/RANSAC/ICP, levels."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from dvf_geo.config import PartitionConfig, RunConfig, load_config
+from dvf_geo.errors import ConfigError
+from dvf_geo.fine import ambiguity, apply, icp, kabsch, ransac
+from dvf_geo.integrate import integrate_levels
+from dvf_geo.partition import partition
+from dvf_geo.refine import madd, madd_accept
+from dvf_geo.sampling import voxel_downsample
+from dvf_geo.tiling import plan_tiles, projection_axes
+
+
+def _rot(axis, angle):
+    k = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def test_tiles_cover_every_point_exactly_once():
+    rng = np.random.default_rng(0)
+    src = rng.uniform(0, [300, 200, 30], (50_000, 3)) + [2.6e6, 1.2e6, 500]
+    tgt = src + rng.normal(0, 0.5, src.shape)
+    tiles = plan_tiles(src, tgt, 8_000)
+    assert len(tiles) >= 8
+    owner = np.zeros(len(src), int)
+    for t in tiles:
+        owner += t.core_mask(src)
+        assert t.core_mask(src).sum() < 8_000
+    assert (owner == 1).all()
+    assert tiles[0].axes == (0, 1)               # the x-y face is the largest
+    assert projection_axes(np.zeros(3), np.array([1.0, 50.0, 40.0])) == (1, 2)
+    # the context grows the core by the margin
+    t = tiles[0]
+    assert t.context_mask(src, 10.0).sum() > t.core_mask(src).sum()
+
+
+def test_voxel_downsample_links_points():
+    rng = np.random.default_rng(1)
+    xyz = rng.uniform(0, 10, (5000, 3))
+    ds = voxel_downsample(xyz, 1.0, grey=np.full(5000, 0.5))
+    assert ds.counts.sum() == 5000 and len(ds) <= 1000
+    np.testing.assert_allclose(ds.grey, 0.5)
+    # each voxel centroid is the mean of its points
+    k = 7
+    np.testing.assert_allclose(ds.xyz[k], xyz[ds.point_voxel == k].mean(axis=0))
+
+
+def test_partition_levels_get_coarser_and_drop_small():
+    rng = np.random.default_rng(2)
+    x, y = np.meshgrid(np.arange(0, 40, 0.25), np.arange(0, 30, 0.25))
+    z = 0.3 * np.sin(x / 2) + 0.2 * np.cos(y / 1.5) + rng.normal(0, 0.01, x.shape)
+    xyz = np.column_stack([x.ravel(), y.ravel(), z.ravel()])
+    levels, normals, nbr = partition(xyz, 0.25, PartitionConfig())
+    sizes = [np.bincount(lv[lv >= 0]).mean() for lv in levels]
+    assert sizes[0] < sizes[1] < sizes[2]
+    for lv in levels:
+        counts = np.bincount(lv[lv >= 0])
+        assert counts.min() >= 10
+    assert normals.shape == xyz.shape and nbr.shape[0] == len(xyz)
+    nested, _, _ = partition(xyz, 0.25, PartitionConfig(nested=True))
+    # nested levels: every level-2 patch lies inside one level-1 patch's parent chain
+    a, b = nested[0], nested[1]
+    ok = (a >= 0) & (b >= 0)
+    pairs = np.unique(np.column_stack([a[ok], b[ok]]), axis=0)
+    assert len(np.unique(pairs[:, 0])) == len(pairs)
+
+
+def test_madd_exact_and_sampled_agree_with_brute_force():
+    rng = np.random.default_rng(3)
+    p = rng.uniform(0, 5, (300, 3))
+    R = _rot([0.2, 0.5, 1.0], 0.4)
+    q = p @ R.T + [1.0, 2.0, 0.5]
+    q[:100] += rng.normal(0, 1.0, (100, 3))        # a third are wrong matches
+    group = np.repeat([0, 1], 150)
+    m, r = madd(p, q, group, 2, 0.5, max_pairs=20_000)
+    for g in (0, 1):
+        pg, qg = p[group == g], q[group == g]
+        e = np.abs(np.linalg.norm(pg[:, None] - pg[None], axis=2)
+                   - np.linalg.norm(qg[:, None] - qg[None], axis=2))
+        iu = np.triu_indices(len(pg), 1)
+        assert m[g] == pytest.approx(e[iu].mean())
+        assert r[g] == pytest.approx((e[iu] <= 0.5).mean())
+    ms, rs = madd(p, q, group, 2, 0.5, max_pairs=3000)   # sampled: close to exact
+    np.testing.assert_allclose(ms, m, rtol=0.1)
+    np.testing.assert_allclose(rs, r, atol=0.05)
+    assert madd_accept(m, r, 0.5, 0.15).tolist() == [False, True]   # reference thresholds
+
+
+def test_kabsch_ransac_icp_recover_motions():
+    rng = np.random.default_rng(4)
+    G, n = 40, 80
+    p = rng.uniform(0, 3, (G * n, 3))
+    g = np.repeat(np.arange(G), n)
+    R = np.stack([_rot(rng.normal(size=3), rng.uniform(0, 0.6)) for _ in range(G)])
+    t = rng.uniform(-3, 3, (G, 3))
+    q = apply(R, t, g, p)
+    R1, t1, ok = kabsch(p, q, g, G)
+    assert ok.all() and np.abs(R1 - R).max() < 1e-10 and np.abs(t1 - t).max() < 1e-9
+    noisy = q.copy()
+    bad = rng.random(len(q)) < 0.6
+    noisy[bad] = rng.uniform(-6, 6, (bad.sum(), 3))
+    R2, t2, inl = ransac(p, noisy, g, G, 200, 0.05, seed=1)
+    assert np.mean(np.abs(t2 - t).max(axis=1) < 1e-6) > 0.9
+    # ICP of a rough surface from a 0.3 m offset back onto itself
+    def height(x, y):
+        return 0.3 * np.sin(x * 1.3) * np.cos(y * 0.9)
+
+    def sample(n, seed):
+        xy = np.random.default_rng(seed).uniform(0, 20, (n, 2))
+        return np.column_stack([xy, height(xy[:, 0], xy[:, 1])])
+
+    surf = sample(60_000, 5)
+    patch = surf[(surf[:, 0] > 8) & (surf[:, 0] < 11) & (surf[:, 1] > 8) & (surf[:, 1] < 11)]
+    grp = np.zeros(len(patch), int)
+    true_t = np.array([[0.25, -0.2, 0.05]])
+    target = sample(240_000, 6) + true_t           # another, denser sampling, moved
+    tree = cKDTree(target)
+    start = (np.eye(3)[None], np.zeros((1, 3)))
+    g = np.column_stack([0.39 * np.cos((target[:, 0] - 0.25) * 1.3)
+                         * np.cos((target[:, 1] + 0.2) * 0.9),
+                         -0.27 * np.sin((target[:, 0] - 0.25) * 1.3)
+                         * np.sin((target[:, 1] + 0.2) * 0.9)])
+    normals = np.column_stack([-g, np.ones(len(g))])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    c = patch.mean(axis=0, keepdims=True)
+    moved = {}
+    for name, nrm in (("point", None), ("plane", normals)):
+        Rf, tf, frac, rmse = icp(patch, grp, *start, tree, target, 10, 0.6, 0.05, nrm)
+        moved[name] = (apply(Rf, tf, np.zeros(1, int), c) - c)[0]
+    # point-to-plane converges in a few iterations; point-to-point creeps the right way
+    assert np.abs(moved["plane"] - true_t[0]).max() < 0.005
+    assert np.dot(moved["point"], true_t[0]) > 0
+    amb = ambiguity(patch, grp, np.tile([0, 0, 1.0], (len(patch), 1)), Rf, tf, tree, target,
+                    np.tile([0, 0, 1.0], (len(target), 1)), 0.3, 0.5)
+    assert amb[0] > 2                                        # rough: distinct
+    flat = target.copy()
+    flat[:, 2] = 0
+    ftree = cKDTree(flat)
+    fpatch = patch.copy()
+    fpatch[:, 2] = 0
+    amb_flat = ambiguity(fpatch, grp, np.tile([0, 0, 1.0], (len(patch), 1)), np.eye(3)[None],
+                         np.zeros((1, 3)), ftree, flat, np.tile([0, 0, 1.0], (len(flat), 1)),
+                         0.3, 0.5)
+    assert amb_flat[0] < 1.3                                 # flat: ambiguous
+
+
+def test_level_integration_priority():
+    v1 = np.array([True, False, False, False])
+    v2 = np.array([True, True, False, False])
+    v3 = np.array([False, True, True, False])
+    assert integrate_levels([v1, v2, v3], (1, 2, 3)).tolist() == [1, 2, 3, 0]
+
+
+def test_config_defaults_toml_and_errors(tmp_path):
+    cfg = RunConfig()
+    assert cfg.max_displacement == 10.0 and cfg.levels == (1, 2, 3)
+    assert cfg.refinement.deltas() == (0.5, 0.15)
+    path = tmp_path / "c.toml"
+    path.write_text('max_displacement = 5.0\n[refinement]\nthresholds = "paper"\n'
+                    '[partition]\nnested = true\n')
+    cfg = load_config(path)
+    assert cfg.max_displacement == 5.0 and cfg.refinement.deltas() == (1.5, 0.1)
+    assert cfg.partition.nested and cfg.margin == 5.0
+    assert load_config(path, max_displacement=3.0).max_displacement == 3.0
+    for text, needle in (("bogus = 1\n", "unknown setting"),
+                         ("[fine]\nmin_matches = 'x'\n", "integer"),
+                         ("max_displacement = -1\n", "must be > 0"),
+                         ("[[", "TOML")):
+        path.write_text(text)
+        with pytest.raises(ConfigError, match=needle) as err:
+            load_config(path)
+        assert str(path) in str(err.value)
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "missing.toml")
