@@ -133,8 +133,11 @@ def evaluate(dvf, truth, json_path):
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Output folder.")
 @click.option("--mode", type=click.Choice(["3d"]), default=None,
               help="Matching sources (default: 3d).")
-@click.option("--method", type=click.Choice(["dvf", "c2c"]), default="dvf", show_default=True,
-              help="dvf: the fusion method's engine; c2c: nearest target point (baseline).")
+@click.option("--method", type=click.Choice(["dvf", "c2c", "m3c2", "piecewise-icp"]),
+              default="dvf", show_default=True,
+              help="dvf: the fusion method's engine; baselines: c2c (nearest target point), "
+              "m3c2 (py4dgeo, distance along the normal as a vector), piecewise-icp (one ICP "
+              "per uniform tile).")
 @click.option("--config", "config_path", type=click.Path(dir_okay=False),
               help="TOML configuration file (see dvf_geo.config).")
 @max_displacement_option

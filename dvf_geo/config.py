@@ -145,6 +145,29 @@ class FineConfig:
 
 
 @dataclass
+class M3C2Config:
+    """The M3C2 baseline (PDAL ``filters.m3c2`` option names and defaults)."""
+
+    normal_radius: float = 2.0
+    cyl_radius: float = 2.0
+    #: Half-length of the cylinder (m); None: the maximum displacement.
+    cyl_halflen: float | None = None
+    reg_error: float = 0.0
+
+
+@dataclass
+class PiecewiseICPConfig:
+    """The Piecewise ICP baseline: uniform tiles, one ICP each."""
+
+    tile_size: float = 5.0
+    iterations: int = 30
+    max_distance: float = 1.0
+    inlier_distance: float = 0.3
+    min_points: int = 10
+    min_fitness: float = 0.5
+
+
+@dataclass
 class RunConfig:
     """Everything ``dvfgeo run`` needs; defaults follow the paper."""
 
@@ -160,6 +183,8 @@ class RunConfig:
     coarse: CoarseConfig = field(default_factory=CoarseConfig)
     refinement: RefinementConfig = field(default_factory=RefinementConfig)
     fine: FineConfig = field(default_factory=FineConfig)
+    m3c2: M3C2Config = field(default_factory=M3C2Config)
+    piecewise_icp: PiecewiseICPConfig = field(default_factory=PiecewiseICPConfig)
 
     def __post_init__(self) -> None:
         validate(self)

@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 
 from . import __version__
-from .baselines import c2c_displacements
+from .baselines import c2c_displacements, m3c2_displacements, piecewise_icp_displacements
 from .config import RunConfig
 from .epochs import load_epochs
 from .output import write_dvf
@@ -18,7 +18,7 @@ from .resolution import mean_resolution, voxel_keys
 from .runinfo import Timer, prepare_out_dir, versions, write_json
 
 PRODUCTS = ("displacements.laz", "run.json")
-METHODS = ("dvf", "c2c")
+METHODS = ("dvf", "c2c", "m3c2", "piecewise-icp")
 _EXTRA_DESCRIPTIONS = {"DVFPatch": "patch id at the chosen level", "DVFMADD": "MADD (m)",
                        "DVFResidual": "ICP RMS residual (m)",
                        "DVFInliers": "share of patch fitting target", "DVFTile": "tile index"}
@@ -28,6 +28,16 @@ def spatial_coverage(xyz: np.ndarray, valid: np.ndarray, resolution: float) -> f
     """contracts.md coverage: voxels with a valid estimate over voxels with source points."""
     keys = voxel_keys(xyz, resolution)
     return float(len(np.unique(keys[valid])) / max(len(np.unique(keys)), 1))
+
+
+def _baseline(method: str, src: np.ndarray, tgt: np.ndarray, cfg: RunConfig) -> np.ndarray:
+    if method == "c2c":
+        return c2c_displacements(src, tgt, cfg.max_displacement)
+    if method == "m3c2":
+        return m3c2_displacements(src, tgt, cfg.m3c2, cfg.max_displacement)[0]
+    if method == "piecewise-icp":
+        return piecewise_icp_displacements(src, tgt, cfg.piecewise_icp)
+    raise ValueError(f"unknown method {method!r}")
 
 
 def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.PathLike,
@@ -82,7 +92,7 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
     else:
         progress(method, 0.2)
         with timer.stage(method):
-            d = c2c_displacements(src.xyz, tgt.xyz, cfg.max_displacement)
+            d = _baseline(method, src.xyz, tgt.xyz, cfg)
         level = np.where(np.isfinite(d).all(axis=1), 1, 0).astype(np.uint8)
     progress("write", 0.92)
     with timer.stage("write"):

@@ -288,8 +288,10 @@ def _make_boulders(scene: Scene, rng, grid, n: int, slide: dict, block: dict, gx
         v, tri = _rock_mesh(rng, radius, grid)
         c1 = np.array([x, y, float(scene.height(x, y)) + 0.45 * radius])
         c2 = np.array([x2, y2, float(scene.height(x2, y2)) + 0.45 * radius])
-        axis = np.array([-plan[1], plan[0], 0.0])
-        R = _rot_z(rng.uniform(-0.2, 0.2)) @ _rot_axis(axis, min(dist / radius, 1.2))
+        # Partly buried boulders ride and tilt with the ground rather than roll freely:
+        # a tilt of 5-30 degrees about a mostly horizontal axis, and a turn about the vertical.
+        axis = np.array([-plan[1], plan[0], rng.uniform(-0.3, 0.3)])
+        R = _rot_z(rng.uniform(-0.25, 0.25)) @ _rot_axis(axis, np.deg2rad(rng.uniform(5, 30)))
         v1 = v + c1
         v2 = v @ R.T + c2
         uv = v[:, :2] + 0.6 * v[:, 2:3] * np.array([1.0, -1.0]) + [1000.0 + 37 * i, 90.0 * i]

@@ -1,0 +1,53 @@
+"""M3C2 (Lague et al. 2013) through py4dgeo, written as a vector along the normal."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..config import M3C2Config
+
+
+def m3c2_displacements(source: np.ndarray, target: np.ndarray, cfg: M3C2Config,
+                       max_displacement: float, cores: np.ndarray | None = None,
+                       normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """M3C2 distances at core points as vectors ``distance * normal``.
+
+    Parameters
+    ----------
+    source, target
+        (N, 3), (M, 3) float64 points (the reference and the compared epoch).
+    cfg
+        PDAL-named options: ``normal_radius``, ``cyl_radius``, ``cyl_halflen`` (None: the
+        maximum displacement), ``reg_error``; normals oriented up (+z), as PDAL's default.
+    max_displacement
+        Used as the cylinder half-length when ``cfg.cyl_halflen`` is None.
+    cores
+        Core points (default: every source point).
+    normals
+        Optional (K, 3) normals at the cores (otherwise estimated from the source).
+
+    Returns
+    -------
+    (vectors, distances)
+        (K, 3) vectors (NaN where M3C2 gives no distance) and (K,) signed distances.
+    """
+    import py4dgeo
+
+    cores = source if cores is None else cores
+    origin = source.min(axis=0)
+    e1 = py4dgeo.Epoch(np.ascontiguousarray(source - origin))
+    e2 = py4dgeo.Epoch(np.ascontiguousarray(target - origin))
+    half = max_displacement if cfg.cyl_halflen is None else cfg.cyl_halflen
+    kwargs = dict(epochs=(e1, e2), corepoints=np.ascontiguousarray(cores - origin),
+                  cyl_radius=cfg.cyl_radius, max_distance=half,
+                  registration_error=cfg.reg_error)
+    if normals is not None:
+        kwargs["corepoint_normals"] = np.ascontiguousarray(normals)
+        m = py4dgeo.M3C2(**kwargs)
+    else:
+        m = py4dgeo.M3C2(normal_radii=(cfg.normal_radius,), **kwargs)
+    distances, _ = m.run()
+    n = np.asarray(m.directions(), dtype=np.float64)
+    if n.shape[0] == 1 and len(cores) > 1:
+        n = np.broadcast_to(n, (len(cores), 3))
+    return distances[:, None] * n, distances

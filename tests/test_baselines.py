@@ -1,0 +1,74 @@
+"""Baselines: C2C, M3C2 (checked against PDAL and CloudCompare on autzen-bmx), Piecewise ICP."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import shared
+from dvf_geo.baselines import (c2c_displacements, m3c2_displacements,
+                               piecewise_icp_displacements)
+from dvf_geo.config import M3C2Config, PiecewiseICPConfig
+from dvf_geo.evaluate import evaluate
+from dvf_geo.io import read_points
+from dvf_geo.run import run
+
+
+def _autzen():
+    a = read_points(shared("autzen-bmx", "autzen-bmx-2010.las"))
+    b = read_points(shared("autzen-bmx", "autzen-bmx-2023.las"))
+    cc = np.loadtxt(shared("autzen-bmx", "autzen-bmx-cc.txt"), delimiter=",", skiprows=1)
+    pdal = np.loadtxt(shared("autzen-bmx", "autzen-bmx-m3c2.txt"), delimiter=",", skiprows=1)
+    return a, b, cc, pdal
+
+
+def test_m3c2_matches_pdal_and_cloudcompare_at_103_cores():
+    a, b, cc, pdal = _autzen()
+    assert len(cc) == len(pdal) == 103
+    # With CloudCompare's normals, the same cylinder gives the same distances (mm level).
+    _, d = m3c2_displacements(a.xyz, b.xyz, M3C2Config(cyl_radius=2.9, cyl_halflen=20.0), 10.0,
+                              cores=cc[:, :3], normals=cc[:, 25:28])
+    ok = np.isfinite(d) & np.isfinite(cc[:, 24]) & np.isfinite(pdal[:, 21])
+    assert ok.sum() >= 95
+    assert np.median(np.abs(d[ok] - cc[ok, 24])) < 0.002
+    assert np.median(np.abs(d[ok] - pdal[ok, 21])) < 0.002
+    # With its own normals (radius 1.5), still within centimetres for most cores.
+    _, d2 = m3c2_displacements(a.xyz, b.xyz, M3C2Config(normal_radius=1.5, cyl_radius=2.9,
+                                                        cyl_halflen=20.0), 10.0, cores=cc[:, :3])
+    ok = np.isfinite(d2) & np.isfinite(cc[:, 24])
+    assert np.median(np.abs(d2[ok] - cc[ok, 24])) < 0.05
+
+
+def test_m3c2_vector_is_distance_along_normal():
+    a, b, cc, _ = _autzen()
+    v, d = m3c2_displacements(a.xyz, b.xyz, M3C2Config(normal_radius=3.0, cyl_radius=3.0),
+                              10.0, cores=cc[:10, :3])
+    ok = np.isfinite(d)
+    np.testing.assert_allclose(np.linalg.norm(v[ok], axis=1), np.abs(d[ok]), rtol=1e-9)
+
+
+def test_c2c_and_piecewise_icp_on_a_shifted_surface():
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0, 30, (40_000, 2))
+    z = 0.4 * np.sin(xy[:, 0] * 1.1) * np.cos(xy[:, 1] * 0.8)
+    src = np.column_stack([xy, z]) + [2.6e6, 1.2e6, 500.0]
+    xy2 = rng.uniform(0, 30, (40_000, 2))
+    tgt = np.column_stack([xy2, 0.4 * np.sin(xy2[:, 0] * 1.1) * np.cos(xy2[:, 1] * 0.8)])
+    shift = np.array([0.3, -0.2, 0.0])
+    tgt = tgt + [2.6e6, 1.2e6, 500.0] + shift
+    d = c2c_displacements(src, tgt, 5.0)
+    assert np.isfinite(d).all() and np.linalg.norm(d, axis=1).max() < 0.7
+    d = piecewise_icp_displacements(src, tgt, PiecewiseICPConfig(tile_size=5.0, iterations=40))
+    inner = np.all((xy > 6) & (xy < 24), axis=1)
+    ok = inner & np.isfinite(d).all(axis=1)
+    assert ok.sum() > 0.8 * inner.sum()
+    assert np.median(np.linalg.norm(d[ok] - shift, axis=1)) < 0.1
+
+
+@pytest.mark.parametrize("method", ["m3c2", "piecewise-icp"])
+def test_baseline_methods_run_end_to_end(tiny_scene, tmp_path, method):
+    info = run(tiny_scene / "source.laz", tiny_scene / "target.laz", tmp_path / method,
+               method=method)
+    assert info["method"] == method and info["coverage"] > 0.3
+    report = evaluate(tmp_path / method / "displacements.laz", tiny_scene)
+    assert report["regions"]["stable"]["accurate_coverage"] > 0.3
