@@ -30,6 +30,8 @@ REGIONS = ("stable", "slide", "rigid_block", "boulder", "geometry_poor", "textur
 VARIANTS = {
     "dvf 3d (default)": ("dvf", ""),
     "c2c": ("c2c", ""),
+    "m3c2": ("m3c2", ""),
+    "piecewise-icp": ("piecewise-icp", ""),
 }
 ABLATIONS = {
     "dvf 3d, no refinement": ("dvf", "[refinement]\nenabled = false\n"),
@@ -40,6 +42,7 @@ ABLATIONS = {
     "dvf 3d, nested levels": ("dvf", "[partition]\nnested = true\n"),
     "dvf 3d, point-to-point ICP": ("dvf", '[fine]\nicp = "point_to_point"\n'),
     "dvf 3d, max pooling": ("dvf", '[coarse]\npooling = "max"\n'),
+    "dvf 3d, relief in partition": ("dvf", "[partition]\nrelief_weight = 3.0\nrelief_k = 200\n"),
 }
 
 

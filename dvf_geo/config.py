@@ -57,6 +57,10 @@ class PartitionConfig:
     spatial_weight: tuple[float, float, float] = (0.1, 0.05, 0.03)
     #: Weight of the grey value (when colours exist).
     grey_weight: float = 1.0
+    #: Weight of the relief (height above the local plane of ``relief_k`` neighbours, in
+    #: voxels): it separates boulders and blocks from the ground.
+    relief_weight: float = 0.0
+    relief_k: int = 64
     #: Cut level l on level l-1's components (True) or each level on the points (False).
     nested: bool = False
     min_patch_points: int = 10
@@ -134,6 +138,8 @@ class FineConfig:
     min_inlier_fraction: float = 0.7
     inlier_factor: float = 1.5
     max_rmse_factor: float = 0.8
+    #: ... and their RMS residual at most this many times the level's median residual.
+    max_rmse_ratio: float = 2.0
     #: Reject fits that an in-plane shift of ``ambiguity_shift`` voxels hardly worsens
     #: (flat or ridge-like patches, whose motion geometry cannot tell).
     ambiguity_shift: float = 1.5

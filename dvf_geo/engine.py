@@ -176,8 +176,12 @@ def _level(src: _Epoch, tgt: _Epoch, lev: int, matches: PointMatches, tree: cKDT
                     tgt.normals, fc.ambiguity_shift * v, fc.inlier_factor * v)
     st["distinctiveness_quartiles"] = np.round(np.percentile(amb, [25, 50, 75]), 3).tolist()
     moved = np.linalg.norm(apply(R, t, np.arange(ns), scorer.centroid) - scorer.centroid, axis=1)
-    valid = ((frac >= fc.min_inlier_fraction) & (rmse <= fc.max_rmse_factor * v)
-             & (amb >= fc.min_distinctiveness) & (moved <= cfg.max_displacement))
+    fits = (frac >= fc.min_inlier_fraction) & (rmse <= fc.max_rmse_factor * v)
+    # the typical residual of this level's fits is the noise scale of the data
+    noise = float(np.nanmedian(rmse[fits])) if fits.any() else np.inf
+    valid = (fits & (rmse <= fc.max_rmse_ratio * noise) & (amb >= fc.min_distinctiveness)
+             & (moved <= cfg.max_displacement))
+    st["residual_median"] = noise
     lv = lab_s[vox]
     out["valid"][vox] = valid[lv]
     out["R"][vox], out["t"][vox] = R[lv], t[lv]

@@ -187,7 +187,7 @@ def icp(src: np.ndarray, group: np.ndarray, R: np.ndarray, t: np.ndarray, tree: 
     -------
     R, t, inlier_fraction, rmse
         Refined motions, share of points within ``inlier_distance`` and the RMS distance
-        of those inliers, per hypothesis.
+        of those inliers (to the target's tangent plane with normals), per hypothesis.
     """
     n = len(R)
     R, t = R.copy(), t.copy()
@@ -206,8 +206,11 @@ def icp(src: np.ndarray, group: np.ndarray, R: np.ndarray, t: np.ndarray, tree: 
             t2 = np.einsum("nij,nj->ni", dR, t) + dt
         R[ok], t[ok] = R2[ok], t2[ok]
     x = apply(R, t, group, src)
-    d, _ = tree.query(x, k=1, distance_upper_bound=inlier_distance, workers=-1)
+    d, j = tree.query(x, k=1, distance_upper_bound=inlier_distance, workers=-1)
     inl = np.isfinite(d)
+    if tgt_normals is not None:      # the residual that point-to-plane ICP minimises
+        jj = np.where(inl, j, 0)
+        d = np.abs(np.einsum("ij,ij->i", x - tgt[jj], tgt_normals[jj]))
     cnt = np.maximum(np.bincount(group, minlength=n), 1)
     frac = np.bincount(group, inl, minlength=n) / cnt
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -39,6 +39,23 @@ def point_features(xyz: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.
     return feats[:, :7].astype(np.float32), idx[:, 1:], dist[:, 1:]
 
 
+def relief(xyz: np.ndarray, k: int) -> np.ndarray:
+    """Signed distance of each point to the plane of its k nearest neighbours (up = +z).
+
+    Positive on protrusions such as boulders and block edges, negative in hollows.
+    """
+    k = int(min(k, len(xyz)))
+    _, idx = cKDTree(xyz).query(xyz, k=k, workers=-1)
+    nb = xyz[idx]                                      # (N, k, 3)
+    mean = nb.mean(axis=1)
+    c = nb - mean[:, None, :]
+    cov = np.einsum("nki,nkj->nij", c, c) / k
+    _, vec = np.linalg.eigh(cov)
+    normal = vec[:, :, 0]
+    normal *= np.where(normal[:, 2:3] < 0, -1.0, 1.0)
+    return np.einsum("ij,ij->i", xyz - mean, normal)
+
+
 def _graph(neighbours: np.ndarray, distances: np.ndarray, k_graph: int, n: int):
     """Undirected edge list (i < j, unique) with weights 1 / (1 + d / mean d)."""
     k = min(k_graph, neighbours.shape[1])
@@ -119,6 +136,9 @@ def partition(xyz: np.ndarray, voxel: float, cfg: PartitionConfig,
                 np.zeros((n, 0), dtype=np.int64))
     feats, nbr, dist = point_features(xyz, cfg.k_features)
     cols = [feats[:, :4]]
+    if cfg.relief_weight > 0:
+        cols.append((cfg.relief_weight * relief(xyz, cfg.relief_k) / voxel)[:, None]
+                    .astype(np.float32))
     if grey is not None:
         cols.append(cfg.grey_weight * grey[:, None].astype(np.float32))
     base = np.hstack(cols)

@@ -86,6 +86,31 @@ def test_bad_epoch_pairs(tmp_path):
         _one_line_error(r, needle, target)
 
 
+def test_nan_coordinates_and_empty_cloud(tmp_path):
+    rng = np.random.default_rng(1)
+    base = rng.uniform(0, 50, (2000, 3)) + [2.6e6, 1.2e6, 500]
+    a = _write_cloud(tmp_path / "a.laz", base)
+    nan_ply = tmp_path / "nan.ply"
+    from dvf_geo.io.ply import write_ply
+    bad = base.copy()
+    bad[5, 2] = np.nan
+    write_ply(nan_ply, PointCloud(xyz=bad))
+    r = _invoke("run", "--source", nan_ply, "--target", a, "--out", tmp_path / "o")
+    _one_line_error(r, nan_ply, "NaN")
+    empty = _write_cloud(tmp_path / "empty.laz", np.zeros((0, 3)))
+    r = _invoke("run", "--source", a, "--target", empty, "--out", tmp_path / "o")
+    _one_line_error(r, empty, "too few points")
+    assert not (tmp_path / "o").exists()
+
+
+def test_bad_config_file(tiny_scene, tmp_path):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[fine]\nicp = 'sideways'\n")
+    r = _invoke("run", "--source", tiny_scene / "source.laz", "--target",
+                tiny_scene / "target.laz", "--out", tmp_path / "o", "--config", cfg)
+    _one_line_error(r, cfg, "point_to_plane")
+
+
 def test_bad_camera_model_via_evaluate_truth_dir(tmp_path):
     r = _invoke("evaluate", "--dvf", tmp_path / "none.laz", "--truth", tmp_path)
     _one_line_error(r, tmp_path)
