@@ -2,9 +2,21 @@
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from ..config import M3C2Config
+
+
+def _quiet_py4dgeo() -> None:
+    """py4dgeo logs INFO lines to stdout and a ./py4dgeo.log file: keep only warnings."""
+    log = logging.getLogger("py4dgeo")
+    for handler in log.handlers[:]:
+        log.removeHandler(handler)
+        handler.close()
+    log.setLevel(logging.WARNING)
+    log.propagate = True
 
 
 def m3c2_displacements(source: np.ndarray, target: np.ndarray, cfg: M3C2Config,
@@ -33,6 +45,7 @@ def m3c2_displacements(source: np.ndarray, target: np.ndarray, cfg: M3C2Config,
     """
     import py4dgeo
 
+    _quiet_py4dgeo()
     cores = source if cores is None else cores
     origin = source.min(axis=0)
     e1 = py4dgeo.Epoch(np.ascontiguousarray(source - origin))
