@@ -77,7 +77,7 @@ class DescriptorConfig:
     feature_radius_factor: float = 6.0
     max_nn: int = 100
     #: Descriptors are computed on keypoints: a voxel grid of this many voxels.
-    keypoint_factor: float = 2.0
+    keypoint_factor: float = 2.5
     #: Checkpoint file of a learned descriptor.
     checkpoint: str | None = None
 
@@ -124,7 +124,7 @@ class FineConfig:
     ransac_iterations: int = 128
     #: RANSAC inlier distance as a multiple of the voxel size.
     ransac_threshold_factor: float = 3.0
-    icp_iterations: int = 20
+    icp_iterations: int = 10
     #: "point_to_plane" (target normals; converges in a few iterations on natural surfaces,
     #: see BENCHMARKS.md) or "point_to_point" (the paper's).
     icp: str = "point_to_plane"
@@ -145,7 +145,7 @@ class FineConfig:
     ambiguity_shift: float = 1.5
     min_distinctiveness: float = 1.2
     #: Points per patch used to score hypotheses.
-    score_points: int = 48
+    score_points: int = 32
     #: Rounds of propagating motions to adjacent patches.
     propagation_rounds: int = 2
 
