@@ -37,9 +37,8 @@ def test_tiled_run_matches_and_resumes(tiny_scene, tmp_path):
     cloud, d, level = read_dvf(tmp_path / "t" / "displacements.laz")
     tiles = cloud.dims["DVFTile"]
     assert (tiles >= 0).all()                      # every point belongs to exactly one tile
-    # a second run with the same inputs resumes every tile and gives the same output
-    again = run(tiny_scene / "source.laz", tiny_scene / "target.laz", tmp_path / "t", cfg,
-                overwrite=False) if False else None
+    # an interrupted run (products gone, tile results kept) resumes every finished tile
+    # and gives the same output
     (tmp_path / "t" / "displacements.laz").unlink()
     (tmp_path / "t" / "run.json").unlink()
     info2 = run(tiny_scene / "source.laz", tiny_scene / "target.laz", tmp_path / "t", cfg)
@@ -47,4 +46,39 @@ def test_tiled_run_matches_and_resumes(tiny_scene, tmp_path):
     _, d2, level2 = read_dvf(tmp_path / "t" / "displacements.laz")
     np.testing.assert_array_equal(level, level2)
     np.testing.assert_array_equal(d, d2)
-    assert again is None
+
+
+def test_real_tls_scan_with_a_known_motion(tmp_path):
+    """A real Riegl scan split into two samplings, one part moved rigidly."""
+    from conftest import shared
+    from dvf_geo.io import read_points, write_points
+
+    scan = read_points(shared("lone-star", "lone-star.laz"))
+    lo = scan.xyz.min(axis=0)
+    keep = np.all((scan.xyz[:, :2] >= lo[:2] + 5) & (scan.xyz[:, :2] < lo[:2] + 25), axis=1)
+    part = scan.subset(np.flatnonzero(keep))
+    rng = np.random.default_rng(0)
+    half = rng.random(len(part)) < 0.5
+    src, tgt = part.subset(np.flatnonzero(half)), part.subset(np.flatnonzero(~half))
+    centre = np.median(src.xyz, axis=0)
+    moving_t = np.linalg.norm(tgt.xyz[:, :2] - centre[:2], axis=1) < 4.0
+    shift = np.array([0.30, -0.20, 0.05])
+    tgt.xyz[moving_t] += shift
+    write_points(tmp_path / "s.laz", src)
+    write_points(tmp_path / "t.laz", tgt)
+    run(tmp_path / "s.laz", tmp_path / "t.laz", tmp_path / "o", RunConfig(max_displacement=2.0))
+    cloud, d, level = read_dvf(tmp_path / "o" / "displacements.laz")
+    r = np.linalg.norm(cloud.xyz[:, :2] - centre[:2], axis=1)
+    truth = np.where((r < 4.0)[:, None], shift, 0.0)
+    err = np.linalg.norm(d - truth, axis=1)
+    res = 0.047                                  # mean scan resolution of each half
+    stable, moved = r > 5.0, r < 3.0            # away from the discontinuity
+    est_s, est_m = level[stable] > 0, level[moved] > 0
+    # the moved part is found and located to about one scan resolution (|shift| = 0.36 m)
+    assert est_m.mean() > 0.8
+    assert np.mean(err[moved][est_m] < res) > 0.5
+    assert np.median(err[moved][est_m]) < res
+    # flat bare ground is often refused (its in-plane motion is unobservable), but what is
+    # estimated on stable ground is right
+    assert est_s.mean() > 0.3
+    assert np.mean(err[stable][est_s] < res) > 0.6
