@@ -42,6 +42,7 @@ ABLATIONS = {
     "dvf 3d, nested levels": ("dvf", "[partition]\nnested = true\n"),
     "dvf 3d, point-to-point ICP": ("dvf", '[fine]\nicp = "point_to_point"\n'),
     "dvf 3d, max pooling": ("dvf", '[coarse]\npooling = "max"\n'),
+    "dvf 3d, no local motion selection": ("dvf", "[fine]\nlocal_selection = false\n"),
     "dvf 3d, relief in partition": ("dvf", "[partition]\nrelief_weight = 3.0\nrelief_k = 200\n"),
 }
 

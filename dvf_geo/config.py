@@ -148,6 +148,10 @@ class FineConfig:
     score_points: int = 32
     #: Rounds of propagating motions to adjacent patches.
     propagation_rounds: int = 2
+    #: After level integration, let voxels near motion boundaries take the best-fitting
+    #: motion among their neighbours' (see :func:`dvf_geo.integrate.local_motion_selection`).
+    local_selection: bool = True
+    local_selection_rounds: int = 3
 
 
 @dataclass

@@ -15,7 +15,7 @@ from .coarse3d import PointMatches, feature_matches, patch_candidates
 from .config import RunConfig
 from .descriptors import keypoints, make_descriptor
 from .fine import ambiguity, apply, icp, ransac
-from .integrate import integrate_levels
+from .integrate import integrate_levels, local_motion_selection
 from .partition import partition
 from .progress import silent
 from .refine import madd, madd_accept
@@ -283,22 +283,40 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
         with timer.stage(f"level{lev}"):
             per_level.append(_level(src, tgt, lev - 1, matches, tree, cfg, rng, stats))
     chosen_v = integrate_levels([r["valid"] for r in per_level], tuple(cfg.levels))
-    # every original point takes the motion of its voxel at the chosen level
+    nv = len(src.ds)
+    Rv, tv = np.tile(np.eye(3), (nv, 1, 1)), np.zeros((nv, 3))
+    patch_v, madd_v = np.full(nv, -1, np.int64), np.full(nv, np.nan)
+    rmse_v, frac_v = np.full(nv, np.nan), np.zeros(nv)
+    for k, lev in enumerate(cfg.levels):
+        sel = chosen_v == lev
+        r = per_level[k]
+        Rv[sel], tv[sel], patch_v[sel] = r["R"][sel], r["t"][sel], r["patch"][sel]
+        madd_v[sel], rmse_v[sel], frac_v[sel] = r["madd"][sel], r["rmse"][sel], r["frac"][sel]
+    if cfg.fine.local_selection and src.neighbours.shape[1]:
+        with timer.stage("local_selection"):
+            changed = 0
+            for _ in range(cfg.fine.local_selection_rounds):   # each round reaches one
+                key = chosen_v.astype(np.int64) * (int(patch_v.max()) + 2) + patch_v + 1
+                adopt = local_motion_selection(              # neighbourhood further
+                    src.ds.xyz, src.neighbours, Rv, tv, key, chosen_v > 0, tree, tgt.ds.xyz,
+                    tgt.normals, cfg.fine.inlier_factor * voxel,
+                    max_ratio=cfg.fine.max_rmse_ratio)
+                take = np.maximum(adopt, 0)
+                moved = (adopt >= 0) & (adopt != np.arange(nv))
+                changed += int(moved.sum())
+                chosen_v = np.where(adopt >= 0, chosen_v[take], 0).astype(np.uint8)
+                Rv, tv, patch_v = Rv[take], tv[take], patch_v[take]
+                madd_v, rmse_v, frac_v = madd_v[take], rmse_v[take], frac_v[take]
+                if not moved.any():
+                    break
+        stats["local_selection_changed"] = changed
+    # every original point takes the motion of its voxel
     pv = src.ds.point_voxel
     chosen = chosen_v[pv]
-    n = len(src_xyz)
-    disp = np.full((n, 3), np.nan)
-    patch = np.full(n, -1, dtype=np.int64)
-    madd_p, rmse_p, frac_p = np.full(n, np.nan), np.full(n, np.nan), np.zeros(n)
-    for k, lev in enumerate(cfg.levels):
-        sel = np.flatnonzero(chosen == lev)
-        if len(sel) == 0:
-            continue
-        r = per_level[k]
-        vx = pv[sel]
-        disp[sel] = apply(r["R"], r["t"], vx, s_local[sel]) - s_local[sel]
-        patch[sel] = r["patch"][vx]
-        madd_p[sel], rmse_p[sel], frac_p[sel] = r["madd"][vx], r["rmse"][vx], r["frac"][vx]
+    disp = apply(Rv, tv, pv, s_local) - s_local
+    disp[chosen == 0] = np.nan
+    patch = np.where(chosen > 0, patch_v[pv], -1)
+    madd_p, rmse_p, frac_p = madd_v[pv], rmse_v[pv], frac_v[pv]
     progress("tile done", 1.0)
     stats["estimated_points"] = int((chosen > 0).sum())
     return TileEstimate(disp, chosen.astype(np.uint8), patch, madd_p, rmse_p, frac_p, res, stats)

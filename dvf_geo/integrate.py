@@ -24,3 +24,78 @@ def integrate_levels(valid: list[np.ndarray], levels: tuple[int, ...]) -> np.nda
     for lev, ok in zip(levels, valid):
         chosen[(chosen == 0) & ok] = lev
     return chosen
+
+
+def local_motion_selection(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarray,
+                           t: np.ndarray, motion_key: np.ndarray, valid: np.ndarray, tree,
+                           tgt: np.ndarray, tgt_normals: np.ndarray, inlier_distance: float,
+                           n_candidates: int = 10, window: int = 8,
+                           max_ratio: float = 2.0) -> np.ndarray:
+    """Let every voxel take the best-fitting motion among those of its neighbours.
+
+    Patches that straddle two motions (a block's edge on the ground, the rim of a slide)
+    are either invalid or right for only part of their voxels. Each voxel near such a
+    boundary (its own motion invalid, or several distinct motions among its neighbours)
+    tries the valid motions of its ``n_candidates`` nearest voxels on a window of its
+    ``window`` nearest voxels, scored by the mean distance to the target's tangent planes.
+    A candidate is accepted if that residual is at most ``max_ratio`` times the median
+    residual of the voxels that keep their own motion.
+
+    Parameters
+    ----------
+    xyz
+        (V, 3) source voxels; ``neighbours`` (V, k) their nearest voxels.
+    R, t, motion_key, valid
+        Per voxel: its motion, an id of that motion (level and patch) and its validity.
+    tree, tgt, tgt_normals
+        The target voxels, their KD-tree and unit normals.
+    inlier_distance
+        Nearest-target distance beyond which a window point counts as a misfit.
+
+    Returns
+    -------
+    np.ndarray
+        (V,) index of the voxel whose motion each voxel takes (-1: none).
+    """
+    from .fine import apply
+
+    n = len(xyz)
+    k = min(n_candidates, neighbours.shape[1])
+    w = min(window, neighbours.shape[1])
+    adopt = np.where(valid, np.arange(n), -1)
+    if n == 0 or k == 0:
+        return adopt
+    cand = np.column_stack([np.arange(n), neighbours[:, :k]])           # (V, k+1)
+    ok = valid[cand]
+    key = np.where(ok, motion_key[cand], -1)
+    distinct = (np.where(ok, key, key.max() + 1).min(axis=1)
+                != np.where(ok, key, -1).max(axis=1))
+    need = np.flatnonzero(ok.any(axis=1) & (~valid | distinct))
+    if len(need) == 0:
+        return adopt
+    # unique (voxel, motion) pairs to test
+    vi = np.repeat(need, k + 1)
+    cj = cand[need].ravel()
+    kk = key[need].ravel()
+    use = kk >= 0
+    vi, cj, kk = vi[use], cj[use], kk[use]
+    order = np.lexsort((kk, vi))
+    vi, cj, kk = vi[order], cj[order], kk[order]
+    first = np.r_[True, (vi[1:] != vi[:-1]) | (kk[1:] != kk[:-1])]
+    vi, cj = vi[first], cj[first]
+    win = np.column_stack([vi, neighbours[vi, :w]])                       # (P, w+1)
+    pair = np.repeat(np.arange(len(vi)), w + 1)
+    pts = xyz[win.ravel()]
+    moved = apply(R[cj], t[cj], pair, pts)
+    d, j = tree.query(moved, k=1, workers=-1)
+    res = np.abs(np.einsum("ij,ij->i", moved - tgt[j], tgt_normals[j]))
+    res = np.where(d <= inlier_distance, res, inlier_distance)
+    score = res.reshape(len(vi), w + 1).mean(axis=1)
+    # the reference residual: voxels that test only their own motion
+    own = cj == vi
+    ref = float(np.median(score[own])) if own.any() else float(np.median(score))
+    best = np.lexsort((score, vi))
+    top = best[np.r_[True, vi[best][1:] != vi[best][:-1]]]
+    good = score[top] <= max_ratio * max(ref, 1e-6)
+    adopt[vi[top]] = np.where(good, cj[top], np.where(valid[vi[top]], vi[top], -1))
+    return adopt

@@ -178,3 +178,41 @@ def test_config_defaults_toml_and_errors(tmp_path):
         assert str(path) in str(err.value)
     with pytest.raises(ConfigError, match="not found"):
         load_config(tmp_path / "missing.toml")
+
+
+def test_local_motion_selection_splits_a_straddling_patch():
+    from dvf_geo.integrate import local_motion_selection
+
+    rng = np.random.default_rng(7)
+    xy = rng.uniform(0, 10, (6000, 2))
+    height = lambda x, y: 0.3 * np.sin(x * 2.1) * np.cos(y * 1.7)  # noqa: E731
+    src = np.column_stack([xy, height(xy[:, 0], xy[:, 1]) + rng.normal(0, 0.01, len(xy))])
+    shift = np.array([0.4, 0.0, 0.0])
+    xy2 = rng.uniform(0, 10, (24000, 2))
+    tgt = np.column_stack([xy2, height(xy2[:, 0], xy2[:, 1])])
+    moved = tgt[:, 0] > 5.0
+    tgt[moved] = np.column_stack([xy2[moved] + shift[:2], height(xy2[moved, 0], xy2[moved, 1])])
+    tgt[:, 2] += rng.normal(0, 0.01, len(tgt))
+    g = np.column_stack([0.63 * np.cos(tgt[:, 0] * 2.1) * np.cos(tgt[:, 1] * 1.7),
+                         -0.51 * np.sin(tgt[:, 0] * 2.1) * np.sin(tgt[:, 1] * 1.7)])
+    normals = np.column_stack([-g, np.ones(len(g))])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    _, nbr = cKDTree(src).query(src, k=13)
+    nbr = nbr[:, 1:]
+    # three "patches": ground (x < 4), block (x > 6) right; a straddling one (4..6) given the
+    # ground motion
+    key = np.where(src[:, 0] < 4, 0, np.where(src[:, 0] > 6, 1, 2))
+    R = np.tile(np.eye(3), (len(src), 1, 1))
+    t = np.zeros((len(src), 3))
+    t[key == 1] = shift
+    valid = np.ones(len(src), bool)
+    tree = cKDTree(tgt)
+    for _ in range(4):                             # each round reaches one neighbourhood
+        adopt = local_motion_selection(src, nbr, R, t, key, valid, tree, tgt, normals, 0.3)
+        take = np.maximum(adopt, 0)
+        R, t, key, valid = R[take], t[take], key[take], adopt >= 0
+    took = t
+    strip = (src[:, 0] > 5.3) & (src[:, 0] < 6)   # block voxels of the straddling patch
+    assert np.mean(np.linalg.norm(took[strip] - shift, axis=1) < 1e-9) > 0.6
+    far = src[:, 0] < 3
+    assert np.all(took[far] == 0)
