@@ -216,3 +216,10 @@ def test_local_motion_selection_splits_a_straddling_patch():
     assert np.mean(np.linalg.norm(took[strip] - shift, axis=1) < 1e-9) > 0.6
     far = src[:, 0] < 3
     assert np.all(took[far] == 0)
+
+
+def test_example_configuration_is_the_defaults():
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "config-defaults.toml"
+    assert load_config(path).to_dict() == RunConfig().to_dict()
