@@ -43,7 +43,7 @@ ABLATIONS = {
     "dvf 3d, point-to-point ICP": ("dvf", '[fine]\nicp = "point_to_point"\n'),
     "dvf 3d, max pooling": ("dvf", '[coarse]\npooling = "max"\n'),
     "dvf 3d, no local motion selection": ("dvf", "[fine]\nlocal_selection = false\n"),
-    "dvf 3d, relief in partition": ("dvf", "[partition]\nrelief_weight = 3.0\nrelief_k = 200\n"),
+    "dvf 3d, relief in partition": ("dvf", "[partition]\nrelief_weight = 3.0\nrelief_k = 50\n"),
 }
 
 
@@ -76,10 +76,13 @@ def main() -> None:
     ap.add_argument("--seeds", nargs="+", type=int, default=[101])
     ap.add_argument("--ablations", action="store_true", help="also run the ablations")
     ap.add_argument("--out", default="bench_out")
+    ap.add_argument("--only", nargs="+", help="run only these variants (names as printed)")
     args = ap.parse_args()
     root = Path(args.out)
     root.mkdir(exist_ok=True)
     variants = {**VARIANTS, **(ABLATIONS if args.ablations else {})}
+    if args.only:
+        variants = {k: v for k, v in variants.items() if k in args.only}
     acc_rows, time_rows = [], []
     for preset in args.presets:
         for seed in args.seeds:

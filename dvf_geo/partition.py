@@ -39,21 +39,35 @@ def point_features(xyz: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.
     return feats[:, :7].astype(np.float32), idx[:, 1:], dist[:, 1:]
 
 
-def relief(xyz: np.ndarray, k: int) -> np.ndarray:
-    """Signed distance of each point to the plane of its k nearest neighbours (up = +z).
+def relief(xyz: np.ndarray, k: int, support: np.ndarray | None = None) -> np.ndarray:
+    """Signed distance of each point to the plane of its k nearest support points (up = +z).
 
     Positive on protrusions such as boulders and block edges, negative in hollows.
+
+    Parameters
+    ----------
+    xyz
+        (N, 3) points.
+    k
+        Number of support points defining each local plane.
+    support
+        (M, 3) points the planes are fitted to (default: ``xyz``); a coarser sample gives a
+        larger scale at the same cost.
     """
-    k = int(min(k, len(xyz)))
-    _, idx = cKDTree(xyz).query(xyz, k=k, workers=-1)
-    nb = xyz[idx]                                      # (N, k, 3)
-    mean = nb.mean(axis=1)
-    c = nb - mean[:, None, :]
-    cov = np.einsum("nki,nkj->nij", c, c) / k
-    _, vec = np.linalg.eigh(cov)
-    normal = vec[:, :, 0]
-    normal *= np.where(normal[:, 2:3] < 0, -1.0, 1.0)
-    return np.einsum("ij,ij->i", xyz - mean, normal)
+    support = xyz if support is None else support
+    k = int(min(k, len(support)))
+    _, idx = cKDTree(support).query(xyz, k=k, workers=-1)
+    out = np.empty(len(xyz))
+    step = max(1, 2_000_000 // k)
+    for s in range(0, len(xyz), step):             # chunks bound the (n, k, 3) memory
+        nb = support[idx[s:s + step]]
+        mean = nb.mean(axis=1)
+        c = nb - mean[:, None, :]
+        cov = np.einsum("nki,nkj->nij", c, c) / k
+        normal = np.linalg.eigh(cov)[1][:, :, 0]
+        normal *= np.where(normal[:, 2:3] < 0, -1.0, 1.0)
+        out[s:s + step] = np.einsum("ij,ij->i", xyz[s:s + step] - mean, normal)
+    return out
 
 
 def _graph(neighbours: np.ndarray, distances: np.ndarray, k_graph: int, n: int):
@@ -137,7 +151,11 @@ def partition(xyz: np.ndarray, voxel: float, cfg: PartitionConfig,
     feats, nbr, dist = point_features(xyz, cfg.k_features)
     cols = [feats[:, :4]]
     if cfg.relief_weight > 0:
-        cols.append((cfg.relief_weight * relief(xyz, cfg.relief_k) / voxel)[:, None]
+        # planes fitted to a 2-voxel subsample: a scale of about 2 * sqrt(relief_k) voxels
+        from .descriptors import keypoints
+
+        support = xyz[keypoints(xyz, 2.0 * voxel)]
+        cols.append((cfg.relief_weight * relief(xyz, cfg.relief_k, support) / voxel)[:, None]
                     .astype(np.float32))
     if grey is not None:
         cols.append(cfg.grey_weight * grey[:, None].astype(np.float32))
