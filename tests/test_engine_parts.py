@@ -223,3 +223,16 @@ def test_example_configuration_is_the_defaults():
 
     path = Path(__file__).resolve().parents[1] / "examples" / "config-defaults.toml"
     assert load_config(path).to_dict() == RunConfig().to_dict()
+
+
+def test_relief_marks_protrusions():
+    from dvf_geo.partition import relief
+
+    x, y = np.meshgrid(np.arange(0, 20, 0.2), np.arange(0, 20, 0.2))
+    z = 0.3 * x                                          # a tilted plane ...
+    bump = np.hypot(x - 10, y - 10) < 1.5
+    z = z + np.where(bump, np.sqrt(np.maximum(2.25 - (x - 10) ** 2 - (y - 10) ** 2, 0)), 0)
+    xyz = np.column_stack([x.ravel(), y.ravel(), z.ravel()])  # ... with a boulder on it
+    r = relief(xyz, 50, xyz[::4])
+    assert np.median(r[bump.ravel()]) > 0.3           # planes partly lean on the dome
+    assert np.abs(np.median(r[~bump.ravel()])) < 0.05
