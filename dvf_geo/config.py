@@ -64,7 +64,8 @@ class PartitionConfig:
     #: Cut level l on level l-1's components (True) or each level on the points (False).
     nested: bool = False
     min_patch_points: int = 10
-    iterations: int = 15
+    #: Cut-pursuit iterations per level (level 1 needs the most to converge).
+    iterations: tuple[int, int, int] = (15, 10, 10)
 
 
 @dataclass
@@ -145,13 +146,13 @@ class FineConfig:
     ambiguity_shift: float = 1.5
     min_distinctiveness: float = 1.2
     #: Points per patch used to score hypotheses.
-    score_points: int = 32
+    score_points: int = 24
     #: Rounds of propagating motions to adjacent patches.
     propagation_rounds: int = 2
     #: After level integration, let voxels near motion boundaries take the best-fitting
     #: motion among their neighbours' (see :func:`dvf_geo.integrate.local_motion_selection`).
     local_selection: bool = True
-    local_selection_rounds: int = 3
+    local_selection_rounds: int = 2
 
 
 @dataclass

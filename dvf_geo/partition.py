@@ -174,7 +174,7 @@ def partition(xyz: np.ndarray, voxel: float, cfg: PartitionConfig,
         else:
             vals, current = np.hstack([base, sw * pos]), np.arange(n)
             va, vb, vw, vweights = a, b, w, weights
-        comp = _cut(vals, va, vb, vw, vweights, reg, min_w, cfg.iterations, threads)
+        comp = _cut(vals, va, vb, vw, vweights, reg, min_w, cfg.iterations[level], threads)
         point_label = comp[current]
         levels.append(_relabel_small(point_label, weights, cfg.min_patch_points))
         if cfg.nested:
