@@ -15,6 +15,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .config import CoarseConfig
+from .groups import argmin_by, rank_in_group
 
 
 @dataclass
@@ -109,11 +110,8 @@ class PatchCandidates:
 
     def top(self, k: int) -> np.ndarray:
         """Indices of each source patch's k cheapest candidates."""
-        order = np.lexsort((self.cost, self.src))
-        s = self.src[order]
-        start = np.r_[0, np.flatnonzero(s[1:] != s[:-1]) + 1]
-        rank = np.arange(len(s)) - np.repeat(start, np.diff(np.r_[start, len(s)]))
-        return order[rank < k]
+        sel = np.flatnonzero(rank_in_group(self.src, self.cost) < k)
+        return sel[np.lexsort((self.cost[sel], self.src[sel]))]
 
 
 def patch_candidates(src_lab: np.ndarray, tgt_lab: np.ndarray, src_xyz: np.ndarray,
@@ -148,8 +146,8 @@ def patch_candidates(src_lab: np.ndarray, tgt_lab: np.ndarray, src_xyz: np.ndarr
         return None
     i, j = coo["i"].astype(np.int64), coo["j"].astype(np.int64)
     cost = 1.0 - np.einsum("ij,ij->i", fs[i], ft[j])
-    best_t = _argmin_by(i, cost, ns)
-    best_s = _argmin_by(j, cost, nt)
+    best_t = argmin_by(i, cost, ns)
+    best_s = argmin_by(j, cost, nt)
     idx = np.arange(len(i))
     mutual = (best_t[i] == idx) & (best_s[j] == idx)
     voted = np.zeros(len(i), bool)
@@ -157,17 +155,7 @@ def patch_candidates(src_lab: np.ndarray, tgt_lab: np.ndarray, src_xyz: np.ndarr
         ps, pt = src_lab[matches.src], tgt_lab[matches.tgt]
         ok = (ps >= 0) & (pt >= 0)
         uniq, cnt = np.unique(ps[ok] * nt + pt[ok], return_counts=True)
-        win = _argmin_by(uniq // nt, -cnt.astype(np.float64), ns)
+        win = argmin_by(uniq // nt, -cnt.astype(np.float64), ns)
         winners = uniq[win[win >= 0]]
         voted = np.isin(i * nt + j, winners)
     return PatchCandidates(i, j, cost, mutual, voted, cs, ct)
-
-
-def _argmin_by(group: np.ndarray, cost: np.ndarray, n: int) -> np.ndarray:
-    """Per group value, the index (into group/cost) of the smallest cost (-1 if none)."""
-    order = np.lexsort((cost, group))
-    first = np.ones(len(order), bool)
-    first[1:] = group[order[1:]] != group[order[:-1]]
-    out = np.full(n, -1, dtype=np.int64)
-    out[group[order[first]]] = order[first]
-    return out

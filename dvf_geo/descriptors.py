@@ -12,7 +12,8 @@ import numpy as np
 
 from .config import DescriptorConfig
 from .errors import ConfigError
-from .resolution import voxel_keys
+from .groups import argmin_by
+from .sampling import voxel_downsample
 
 
 class Descriptor(Protocol):
@@ -62,14 +63,7 @@ def make_descriptor(cfg: DescriptorConfig) -> Descriptor:
 
 def keypoints(xyz: np.ndarray, size: float) -> np.ndarray:
     """Indices of one point per voxel of edge ``size`` (the one nearest the voxel centroid)."""
-    keys = voxel_keys(xyz, size)
-    uniq, inv = np.unique(keys, return_inverse=True)
-    n = len(uniq)
-    cnt = np.bincount(inv, minlength=n)
-    cen = np.column_stack([np.bincount(inv, xyz[:, k], minlength=n) for k in range(3)])
-    cen /= cnt[:, None]
-    d = np.linalg.norm(xyz - cen[inv], axis=1)
-    order = np.lexsort((d, inv))
-    first = np.ones(len(order), bool)
-    first[1:] = inv[order[1:]] != inv[order[:-1]]
-    return np.sort(order[first])
+    ds = voxel_downsample(xyz, size)
+    inv = ds.point_voxel
+    d = np.linalg.norm(xyz - ds.xyz[inv], axis=1)
+    return np.sort(argmin_by(inv, d, len(ds)))

@@ -11,10 +11,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .coarse3d import PointMatches, feature_matches, patch_candidates
+from .coarse3d import PointMatches, centroids, feature_matches, patch_candidates
 from .config import RunConfig
 from .descriptors import keypoints, make_descriptor
 from .fine import ambiguity, apply, icp, ransac
+from .groups import argmin_by, rank_in_group
 from .integrate import integrate_levels, local_motion_selection
 from .partition import partition
 from .progress import silent
@@ -55,17 +56,6 @@ def _prepare(xyz: np.ndarray, grey, voxel: float, origin: np.ndarray, cfg: RunCo
     kp = keypoints(ds.xyz, cfg.descriptor.keypoint_factor * voxel)
     feat = descriptor.compute(ds.xyz, kp, voxel) if len(kp) else np.zeros((0, 33), np.float32)
     return _Epoch(ds, levels, normals, nbr, kp, feat)
-
-
-def _rank_in_group(group: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """A random rank of each element within its group."""
-    order = np.lexsort((rng.random(len(group)), group))
-    g = group[order]
-    start = np.r_[0, np.flatnonzero(g[1:] != g[:-1]) + 1]
-    first = np.repeat(start, np.diff(np.r_[start, len(g)]))
-    rank = np.empty(len(group), dtype=np.int64)
-    rank[order] = np.arange(len(group)) - first
-    return rank
 
 
 def _patch_adjacency(labels: np.ndarray, neighbours: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -198,16 +188,14 @@ class _Scorer:
                  tgt_xyz: np.ndarray, tgt_normals: np.ndarray, fc, voxel: float,
                  rng: np.random.Generator) -> None:
         vox = np.flatnonzero(lab >= 0)
-        rank = _rank_in_group(lab[vox], rng)
+        rank = rank_in_group(lab[vox], rng.random(len(vox)))   # a random sample per patch
         sample = vox[rank < fc.score_points]
         order = np.argsort(lab[sample], kind="stable")
         self.sample = sample[order]
         self.ptr = np.searchsorted(lab[self.sample], np.arange(ns + 1))
         self.xyz, self.tree, self.tgt = src.ds.xyz, tree, tgt_xyz
         self.normals = tgt_normals if fc.icp == "point_to_plane" else None
-        self.centroid = np.column_stack([np.bincount(lab[vox], src.ds.xyz[vox, k], minlength=ns)
-                                         for k in range(3)])
-        self.centroid /= np.maximum(np.bincount(lab[vox], minlength=ns), 1)[:, None]
+        self.centroid = centroids(lab, src.ds.xyz, ns)
         self.dist, self.inl = fc.icp_distance_factor * voxel, fc.inlier_factor * voxel
         self.max_rmse = fc.max_rmse_factor * voxel
         self.min_frac = fc.min_inlier_fraction
@@ -225,10 +213,8 @@ class _Scorer:
         R2, t2, frac, rmse = icp(self.xyz[pts], h, R, t, self.tree, self.tgt, 5, self.dist,
                                  self.inl, self.normals)
         sc = frac - 0.5 * np.nan_to_num(rmse, nan=self.inl) / self.inl
-        order = np.lexsort((-sc, patch))
-        first = np.ones(len(order), bool)
-        first[1:] = patch[order[1:]] != patch[order[:-1]]
-        win = order[first]
+        win = argmin_by(patch, -sc, len(self.best_score))
+        win = win[win >= 0]
         better = sc[win] > self.best_score[patch[win]]
         w, pw = win[better], patch[win[better]]
         self.R[pw], self.t[pw], self.best_score[pw] = R2[w], t2[w], sc[w]

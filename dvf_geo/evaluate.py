@@ -21,7 +21,7 @@ from scipy.spatial import cKDTree
 
 from .errors import InputError
 from .output import read_dvf
-from .resolution import mean_resolution, voxel_keys
+from .resolution import mean_resolution, spatial_coverage
 
 OUTLIER = 255
 _COLUMNS = ("n_points", "coverage", "point_coverage", "accurate_coverage", "epe_median",
@@ -58,13 +58,10 @@ def _scores(xyz: np.ndarray, est: np.ndarray, truth: np.ndarray, res: float,
     if n == 0:
         return {"n_points": 0, **{k: None for k in _COLUMNS[1:]}}
     valid = np.isfinite(est).all(axis=1)
-    keys = voxel_keys(xyz, res, origin)
-    all_vox = np.unique(keys)
-    valid_vox = np.unique(keys[valid])
     err = np.linalg.norm(est[valid] - truth[valid], axis=1)
     return {
         "n_points": int(n),
-        "coverage": float(len(valid_vox) / len(all_vox)),
+        "coverage": spatial_coverage(xyz, valid, res, origin),
         "point_coverage": float(valid.mean()),
         "accurate_coverage": float(np.sum(err <= res) / n),
         "epe_median": float(np.median(err)) if len(err) else None,

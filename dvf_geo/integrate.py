@@ -58,6 +58,7 @@ def local_motion_selection(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarra
         (V,) index of the voxel whose motion each voxel takes (-1: none).
     """
     from .fine import apply
+    from .groups import argmin_by
 
     n = len(xyz)
     k = min(n_candidates, neighbours.shape[1])
@@ -94,8 +95,8 @@ def local_motion_selection(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarra
     # the reference residual: voxels that test only their own motion
     own = cj == vi
     ref = float(np.median(score[own])) if own.any() else float(np.median(score))
-    best = np.lexsort((score, vi))
-    top = best[np.r_[True, vi[best][1:] != vi[best][:-1]]]
+    top = argmin_by(vi, score, n)
+    top = top[top >= 0]
     good = score[top] <= max_ratio * max(ref, 1e-6)
     adopt[vi[top]] = np.where(good, cj[top], np.where(valid[vi[top]], vi[top], -1))
     return adopt

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_path
 from .config import RunConfig
 from .engine import estimate_tile
 from .io import PointCloud
@@ -36,9 +36,8 @@ def _fingerprint(src: PointCloud, tgt: PointCloud, cfg: RunConfig) -> str:
 
 
 def _save_npz(path: Path, **arrays) -> None:
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    with atomic_path(path, suffix=".tmp.npz") as tmp:   # numpy keeps a .npz ending as is
+        np.savez(tmp, **arrays)
 
 
 def run_tiles(src: PointCloud, tgt: PointCloud, cfg: RunConfig, work: Path,

@@ -48,3 +48,22 @@ def voxel_keys(xyz: np.ndarray, size: float, origin: np.ndarray | None = None) -
     if len(ijk) and (ijk.min() < 0 or ijk.max() >= 1 << 21):
         raise ValueError("extent too large for the voxel size (more than 2^21 voxels per axis)")
     return (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
+
+
+def spatial_coverage(xyz: np.ndarray, valid: np.ndarray, size: float,
+                     origin: np.ndarray | None = None) -> float:
+    """contracts.md coverage: voxels holding a valid estimate over voxels holding points.
+
+    Parameters
+    ----------
+    xyz
+        (N, 3) source points.
+    valid
+        (N,) bool: the point has an estimate.
+    size
+        Voxel edge, the mean scan resolution.
+    origin
+        Grid origin (default: the points' minimum).
+    """
+    keys = voxel_keys(xyz, size, origin)
+    return float(len(np.unique(keys[valid])) / max(len(np.unique(keys)), 1))

@@ -14,7 +14,7 @@ from .epochs import load_epochs
 from .output import write_dvf
 from .pipeline import run_tiles
 from .progress import silent
-from .resolution import mean_resolution, voxel_keys
+from .resolution import mean_resolution, spatial_coverage
 from .runinfo import Timer, prepare_out_dir, versions, write_json
 
 PRODUCTS = ("displacements.laz", "run.json")
@@ -22,12 +22,6 @@ METHODS = ("dvf", "c2c", "m3c2", "piecewise-icp")
 _EXTRA_DESCRIPTIONS = {"DVFPatch": "patch id at the chosen level", "DVFMADD": "MADD (m)",
                        "DVFResidual": "ICP RMS residual (m)",
                        "DVFInliers": "share of patch fitting target", "DVFTile": "tile index"}
-
-
-def spatial_coverage(xyz: np.ndarray, valid: np.ndarray, resolution: float) -> float:
-    """contracts.md coverage: voxels with a valid estimate over voxels with source points."""
-    keys = voxel_keys(xyz, resolution)
-    return float(len(np.unique(keys[valid])) / max(len(np.unique(keys)), 1))
 
 
 def _baseline(method: str, src: np.ndarray, tgt: np.ndarray, cfg: RunConfig) -> np.ndarray:

@@ -10,6 +10,7 @@ from contextlib import contextmanager
 from importlib import metadata
 from pathlib import Path
 
+from .atomic import atomic_path
 from .errors import OutputExistsError
 
 _PACKAGES = ("numpy", "scipy", "laspy", "lazrs", "pyproj", "open3d", "pgeof",
@@ -77,7 +78,6 @@ def prepare_out_dir(out: str | os.PathLike, products: tuple[str, ...], overwrite
 def write_json(path: str | os.PathLike, data: dict) -> Path:
     """Write JSON atomically (temporary name, then rename)."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str))
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=2, default=str))
     return path

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass, field
 from os import PathLike
 
 import cv2
 import numpy as np
 
+from ..atomic import atomic_path
 from ..errors import CameraModelError
 from .model import MODELS, Camera, _as_points, _dataclass_eq
 
@@ -264,18 +264,10 @@ def read_colmap_model(model_dir: _PathT, image_dir: _PathT | None = None) -> Cam
 
 
 def _atomic_write(path: str, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path) or ".",
-                               prefix="." + os.path.basename(path) + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
 
 
 def write_colmap_model(model_dir: _PathT, model: CameraModel) -> None:

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PointCloudError
-from .cloud import DimensionMeta, PointCloud, default_offset
+from .cloud import DimensionMeta, PointCloud, default_offset, in_bounds
 from .las import read_las, write_las
 from .ply import read_ply, write_ply
 
@@ -65,9 +65,7 @@ def read_points(path: str | os.PathLike,
         return read_las(path, bounds)
     cloud = read_ply(path)
     if bounds is not None:
-        lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
-        k = len(lo)
-        cloud = cloud.subset(np.all((cloud.xyz[:, :k] >= lo) & (cloud.xyz[:, :k] <= hi), axis=1))
+        cloud = cloud.subset(in_bounds(cloud.xyz, bounds))
     return cloud
 
 

@@ -116,6 +116,13 @@ class PointCloud:
         return self.xyz.min(axis=0), self.xyz.max(axis=0)
 
 
+def in_bounds(xyz: np.ndarray, bounds: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Points inside the (min, max) corners; 2-D corners test x and y only."""
+    lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
+    k = len(lo)
+    return np.all((xyz[:, :k] >= lo) & (xyz[:, :k] <= hi), axis=1)
+
+
 def default_offset(xyz: np.ndarray) -> np.ndarray:
     """Return a LAS offset for coordinates: their minimum rounded down to 1 km."""
     if len(xyz) == 0 or not np.isfinite(xyz).all():

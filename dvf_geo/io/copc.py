@@ -13,6 +13,7 @@ from pathlib import Path
 import laspy
 import numpy as np
 
+from ..atomic import atomic_path
 from ..errors import PointCloudError
 from .cloud import PointCloud
 
@@ -106,15 +107,11 @@ def write_copc(path: str | os.PathLike, cloud: PointCloud, leaf_points: int = 10
     groups = np.column_stack([depth, key])[order]
     starts = np.flatnonzero(np.r_[True, np.any(groups[1:] != groups[:-1], axis=1)])
     ends = np.r_[starts[1:], len(order)]
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
+    with atomic_path(path) as tmp:
         writer = copclib.FileWriter(str(tmp), cfg)
         for s, e in zip(starts, ends):
             d, x, y, z = (int(v) for v in groups[s])
             raw = np.frombuffer(rec.array[order[s:e]].tobytes(), dtype=np.int8)
             writer.AddNode(copclib.VoxelKey(d, x, y, z), copclib.VectorChar(raw))
         writer.Close()
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path

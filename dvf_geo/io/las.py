@@ -9,8 +9,9 @@ import laspy
 import numpy as np
 from pyproj import CRS
 
+from ..atomic import atomic_path
 from ..errors import PointCloudError
-from .cloud import DimensionMeta, PointCloud
+from .cloud import DimensionMeta, PointCloud, in_bounds
 
 _CORE = {"X", "Y", "Z", "red", "green", "blue", "intensity", "classification"}
 _CHUNK = 2_000_000
@@ -54,12 +55,6 @@ def _to_cloud(points: laspy.ScaleAwarePointRecord, header: laspy.LasHeader,
         point_format=fmt.id, path=path)
 
 
-def _in_bounds(xyz: np.ndarray, bounds: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-    lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
-    k = len(lo)
-    return np.all((xyz[:, :k] >= lo) & (xyz[:, :k] <= hi), axis=1)
-
-
 def read_las(path: Path, bounds: tuple[np.ndarray, np.ndarray] | None = None) -> PointCloud:
     """Read a LAS, LAZ or COPC file.
 
@@ -86,7 +81,7 @@ def read_las(path: Path, bounds: tuple[np.ndarray, np.ndarray] | None = None) ->
             for chunk in reader.chunk_iterator(_CHUNK):
                 got += len(chunk)
                 if bounds is not None:
-                    keep = _in_bounds(np.column_stack([chunk.x, chunk.y, chunk.z]), bounds)
+                    keep = in_bounds(np.column_stack([chunk.x, chunk.y, chunk.z]), bounds)
                     chunk = chunk[keep]
                 records.append(chunk)
     except PointCloudError:
@@ -113,7 +108,7 @@ def _read_copc(path: Path, header: laspy.LasHeader, crs: CRS | None,
     with laspy.CopcReader.open(str(path)) as copc:
         points = copc.query(bounds=laspy.Bounds(mins=lo, maxs=hi))
     # The octree returns whole nodes: crop to the exact bounds.
-    keep = _in_bounds(np.column_stack([points.x, points.y, points.z]), (lo, hi))
+    keep = in_bounds(np.column_stack([points.x, points.y, points.z]), (lo, hi))
     return _to_cloud(points[keep], header, crs, path)
 
 
@@ -196,12 +191,8 @@ def write_las(path: str | os.PathLike, cloud: PointCloud,
             las["scan_angle"] = np.rint(arr.astype(np.float64) / 0.006).astype(np.int16)
     for name, arr in extra.items():
         las[name] = arr
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
+    with atomic_path(path) as tmp:
         las.write(str(tmp), do_compress=path.suffix.lower() == ".laz")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 from pyproj import CRS
 
+from ..atomic import atomic_path
 from ..errors import PointCloudError
 from .cloud import PointCloud
 
@@ -156,12 +157,7 @@ def write_ply(path: str | os.PathLike, cloud: PointCloud,
                                   path)
         lines.append(f"property {kind} {n}")
     lines.append("end_header")
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(("\n".join(lines) + "\n").encode("ascii"))
-            data.tofile(fh)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        fh.write(("\n".join(lines) + "\n").encode("ascii"))
+        data.tofile(fh)
     return path

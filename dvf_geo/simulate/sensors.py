@@ -142,8 +142,7 @@ def scan(caster: Caster, station: np.ndarray, dirs: np.ndarray, rng: np.random.G
     origins = np.broadcast_to(station, dirs.shape)
     hits = caster.cast(origins, dirs)
     d = dirs[hits.ray]
-    true_xyz = station + d * hits.t[:, None]
-    # Snap the noise-free point onto the mesh through barycentrics (float64 exact).
+    # The noise-free point on the mesh, through barycentrics (float64 exact).
     true_xyz = caster.interp(caster.vertices, hits)
     rng_t = np.linalg.norm(true_xyz - station, axis=1)
     sigma = range_noise[0] + range_noise[1] * rng_t
