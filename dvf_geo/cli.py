@@ -131,8 +131,17 @@ def evaluate(dvf, truth, json_path):
 @click.option("--target", required=True, type=click.Path(dir_okay=False),
               help="Epoch 2 point cloud.")
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Output folder.")
-@click.option("--mode", type=click.Choice(["3d"]), default=None,
-              help="Matching sources (default: 3d).")
+@click.option("--mode", type=click.Choice(["fusion", "3d", "2d"]), default=None,
+              help="Coarse matches from 3D point descriptors, image matches lifted to 3D, or "
+              "both (default: fusion when images are given, else 3d).")
+@click.option("--source-images", type=click.Path(file_okay=False),
+              help="Folder of epoch 1's camera images.")
+@click.option("--source-cameras", type=click.Path(file_okay=False),
+              help="COLMAP text model (cameras.txt, images.txt) of epoch 1's images.")
+@click.option("--target-images", type=click.Path(file_okay=False),
+              help="Folder of epoch 2's camera images.")
+@click.option("--target-cameras", type=click.Path(file_okay=False),
+              help="COLMAP text model of epoch 2's images.")
 @click.option("--method", type=click.Choice(["dvf", "c2c", "m3c2", "piecewise-icp"]),
               default="dvf", show_default=True,
               help="dvf: the fusion method's engine; baselines: c2c (nearest target point), "
@@ -143,16 +152,17 @@ def evaluate(dvf, truth, json_path):
 @max_displacement_option
 @overwrite_option
 @progress_options
-def run(source, target, out, mode, method, config_path, max_displacement, overwrite,
-        progress, quiet):
+def run(source, target, out, mode, source_images, source_cameras, target_images,
+        target_cameras, method, config_path, max_displacement, overwrite, progress, quiet):
     """Estimate the displacement field from SOURCE to TARGET."""
     from .config import load_config
     from .run import run as _run
 
     cfg = load_config(config_path, max_displacement=max_displacement, mode=mode)
-    info = _run(source, target, out, cfg, method, overwrite, progress, progress.log)
+    info = _run(source, target, out, cfg, method, overwrite, progress, progress.log,
+                source_images, source_cameras, target_images, target_cameras)
     if not quiet:
-        click.echo(json.dumps({k: info[k] for k in ("method", "counts", "coverage")}
+        click.echo(json.dumps({k: info[k] for k in ("method", "mode", "counts", "coverage")}
                               | {"total_s": info["timings_s"]["total"]}))
 
 

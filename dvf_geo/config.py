@@ -122,7 +122,7 @@ class FineConfig:
     """Robust Kabsch (RANSAC) + point-to-point ICP per patch match."""
 
     min_matches: int = 10
-    ransac_iterations: int = 128
+    ransac_iterations: int = 256
     #: RANSAC inlier distance as a multiple of the voxel size.
     ransac_threshold_factor: float = 3.0
     icp_iterations: int = 10
@@ -148,11 +148,57 @@ class FineConfig:
     #: Points per patch used to score hypotheses.
     score_points: int = 24
     #: Rounds of propagating motions to adjacent patches.
-    propagation_rounds: int = 2
+    propagation_rounds: int = 4
     #: After level integration, let voxels near motion boundaries take the best-fitting
     #: motion among their neighbours' (see :func:`dvf_geo.integrate.local_motion_selection`).
     local_selection: bool = True
     local_selection_rounds: int = 2
+
+
+@dataclass
+class ImagesConfig:
+    """2D matching of the epochs' camera images, lifting to 3D and fusion (modes 2d, fusion)."""
+
+    #: Image matcher (see :data:`dvf_geo.matchers.MATCHERS`).
+    matcher: str = "xfeat"
+    #: Weight file of a learned matcher that does not ship its weights.
+    weights: str | None = None
+    max_keypoints: int = 4096
+    #: Images per epoch and tile, the best by z-buffered visible tile points (the paper:
+    #: 1); 0: as many as add at least ``min_new_share`` of the tile's points each.
+    per_tile: int = 0
+    min_new_share: float = 0.05
+    #: Crop windows (width, height) in pixels and their overlap (share of the window).
+    crop_size: tuple[int, int] = (1280, 960)
+    crop_overlap: float = 0.5
+    #: A source and a target crop are matched when at least this share of the source
+    #: crop's visible points is predicted inside the target crop.
+    min_crop_share: float = 0.3
+    #: Lifting: a pixel match takes the nearest visible projected point within this
+    #: distance (pixels), then the surface point of its ray.
+    pixel_threshold: float = 5.0
+    #: Measure each image pair's systematic pixel offset (camera poses off by a few
+    #: pixels) against the geometry and remove it before lifting.
+    correct_poses: bool = True
+    #: A source patch's 2D patch match is the target patch with the most lifted matches,
+    #: if it has at least this many.
+    min_votes: int = 3
+    #: Conflicting 3D and 2D patch matches of a source patch: "score" tries both and keeps
+    #: the better fit (with the 2D matches' agreement); "prefer-2d" drops the 3D ones.
+    fusion_rule: str = "score"
+    #: Weight of each lifted match (as a point-to-point term) against the point-to-plane
+    #: terms in ICP, and the fewest agreeing lifted matches that make a patch "anchored"
+    #: (its in-plane motion then comes from the images and the geometric ambiguity test
+    #: is waived).
+    anchor_weight: float = 0.1
+    min_anchors: int = 6
+    #: Image matches steer the hypotheses of patches whose normal spread (smallest over
+    #: largest eigenvalue of the normals' scatter) is below this: flat or ridge-like ones.
+    flat_spread: float = 0.01
+    #: Bonus, in hypothesis scoring, for agreeing with all of a patch's lifted matches.
+    agreement_weight: float = 0.5
+    #: Torch threads of the matcher (None: torch's default).
+    threads: int | None = None
 
 
 @dataclass
@@ -194,6 +240,7 @@ class RunConfig:
     coarse: CoarseConfig = field(default_factory=CoarseConfig)
     refinement: RefinementConfig = field(default_factory=RefinementConfig)
     fine: FineConfig = field(default_factory=FineConfig)
+    images: ImagesConfig = field(default_factory=ImagesConfig)
     m3c2: M3C2Config = field(default_factory=M3C2Config)
     piecewise_icp: PiecewiseICPConfig = field(default_factory=PiecewiseICPConfig)
 
@@ -237,6 +284,13 @@ def validate(cfg: RunConfig) -> None:
         (0 < cfg.fine.min_inlier_fraction <= 1, "fine.min_inlier_fraction must be in (0, 1]"),
         (cfg.fine.icp in ("point_to_point", "point_to_plane"),
          "fine.icp must be point_to_point or point_to_plane"),
+        (cfg.images.per_tile >= 0, "images.per_tile must be >= 0"),
+        (min(cfg.images.crop_size) >= 64, "images.crop_size must be at least 64 pixels"),
+        (0 <= cfg.images.crop_overlap < 1, "images.crop_overlap must be in [0, 1)"),
+        (cfg.images.pixel_threshold > 0, "images.pixel_threshold must be > 0"),
+        (cfg.images.min_votes >= 1, "images.min_votes must be >= 1"),
+        (cfg.images.fusion_rule in ("score", "prefer-2d"),
+         "images.fusion_rule must be score or prefer-2d"),
     ]
     for ok, message in checks:
         if not ok:

@@ -11,10 +11,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .coarse2d import LiftedMatches, lifted_matches, patch_votes
 from .coarse3d import PointMatches, centroids, feature_matches, patch_candidates
 from .config import RunConfig
 from .descriptors import keypoints, make_descriptor
-from .fine import ambiguity, apply, icp, ransac
+from .fine import Anchors, ambiguity, apply, icp, ransac
 from .groups import argmin_by, rank_in_group
 from .integrate import integrate_levels, local_motion_selection
 from .partition import partition
@@ -23,6 +24,7 @@ from .refine import madd, madd_accept
 from .resolution import mean_resolution
 from .runinfo import Timer
 from .sampling import Downsampled, voxel_downsample
+from .views import ImageSet, crop_pairs, select_images
 
 
 @dataclass
@@ -35,8 +37,18 @@ class TileEstimate:
     madd: np.ndarray           # (N,) MADD of the patch match (NaN if not from matches)
     residual: np.ndarray       # (N,) ICP RMS distance of the patch (m)
     inliers: np.ndarray        # (N,) share of the patch's points fitting the target
+    image: np.ndarray          # (N,) uint8, 1: the motion is anchored by image matches
     resolution: float
     stats: dict
+
+
+@dataclass
+class Imagery:
+    """What the 2D side needs: both epochs' images and the image matcher."""
+
+    source: ImageSet
+    target: ImageSet
+    matcher: object
 
 
 @dataclass
@@ -48,12 +60,20 @@ class _Epoch:
     kp: np.ndarray
     feat: np.ndarray
 
+    @property
+    def tree(self) -> cKDTree:
+        """KD-tree of the voxels (built on first use)."""
+        if not hasattr(self, "_tree"):
+            self._tree = cKDTree(self.ds.xyz)
+        return self._tree
+
 
 def _prepare(xyz: np.ndarray, grey, voxel: float, origin: np.ndarray, cfg: RunConfig,
              descriptor) -> _Epoch:
     ds = voxel_downsample(xyz, voxel, grey, origin)
     levels, normals, nbr = partition(ds.xyz, voxel, cfg.partition, ds.grey, ds.counts, threads=0)
-    kp = keypoints(ds.xyz, cfg.descriptor.keypoint_factor * voxel)
+    kp = np.zeros(0, np.int64) if descriptor is None else \
+        keypoints(ds.xyz, cfg.descriptor.keypoint_factor * voxel)
     feat = descriptor.compute(ds.xyz, kp, voxel) if len(kp) else np.zeros((0, 33), np.float32)
     return _Epoch(ds, levels, normals, nbr, kp, feat)
 
@@ -90,40 +110,95 @@ class _Hypotheses:
                 np.concatenate(self.madd))
 
 
-def _matches_of_candidates(cand, sel: np.ndarray, lab_s, lab_t, matches: PointMatches):
-    """Point matches lying in the selected candidate patch pairs: (candidate, src, tgt)."""
-    nt = int(lab_t.max() + 1)
-    ckey = cand.src[sel] * nt + cand.tgt[sel]
+def _pair_of_matches(pair_s: np.ndarray, pair_t: np.ndarray, ms: np.ndarray, mt: np.ndarray,
+                     nt: int) -> tuple[np.ndarray, np.ndarray]:
+    """For point matches with patch labels (ms, mt): (their patch pair, match index)."""
+    if len(pair_s) == 0 or len(ms) == 0:
+        e = np.zeros(0, np.int64)
+        return e, e
+    ckey = pair_s * nt + pair_t
     order = np.argsort(ckey)
-    ms, mt = lab_s[matches.src], lab_t[matches.tgt]
     mkey = ms * nt + mt
-    pos = np.minimum(np.searchsorted(ckey[order], mkey), max(len(order) - 1, 0))
-    inside = (ms >= 0) & (mt >= 0) & (ckey[order][pos] == mkey) if len(order) else ms < -1
-    return order[pos[inside]], matches.src[inside], matches.tgt[inside]
+    pos = np.minimum(np.searchsorted(ckey[order], mkey), len(order) - 1)
+    inside = np.flatnonzero((ms >= 0) & (mt >= 0) & (ckey[order][pos] == mkey))
+    return order[pos[inside]], inside
 
 
-def _level(src: _Epoch, tgt: _Epoch, lev: int, matches: PointMatches, tree: cKDTree,
-           cfg: RunConfig, rng: np.random.Generator, stats: dict) -> dict:
+def normal_spread(labels: np.ndarray, normals: np.ndarray, n: int) -> np.ndarray:
+    """Per patch, the smallest over the largest eigenvalue of its normals' scatter matrix.
+
+    Near 0 for a plane (and small for a ridge): the directions a point-to-plane fit
+    cannot constrain (Gelfand et al. 2003).
+    """
+    ok = labels >= 0
+    lab, nr = labels[ok], normals[ok]
+    N = np.empty((n, 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            N[:, a, b] = N[:, b, a] = np.bincount(lab, nr[:, a] * nr[:, b], minlength=n)
+    ev = np.linalg.eigvalsh(N)
+    return ev[:, 0] / np.maximum(ev[:, 2], 1e-12)
+
+
+def _subset(lm: LiftedMatches, keep: np.ndarray) -> LiftedMatches:
+    return LiftedMatches(lm.src[keep], lm.tgt[keep], lm.p[keep], lm.q[keep], lm.score[keep])
+
+
+class _Matches:
+    """The tile's point matches of both sources as positions, with their origin."""
+
+    def __init__(self, src: _Epoch, tgt: _Epoch, matches: PointMatches,
+                 lifted: LiftedMatches | None) -> None:
+        lifted = lifted if lifted is not None else LiftedMatches.empty()
+        self.src = np.r_[matches.src, lifted.src]
+        self.tgt = np.r_[matches.tgt, lifted.tgt]
+        self.p = np.vstack([src.ds.xyz[matches.src], lifted.p])
+        self.q = np.vstack([tgt.ds.xyz[matches.tgt], lifted.q])
+        self.is2d = np.r_[np.zeros(len(matches), bool), np.ones(len(lifted), bool)]
+        self.lifted = lifted
+
+
+def _coarse_pairs(cand, lab_s, lab_t, lifted: LiftedMatches | None, cfg: RunConfig,
+                  st: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The coarse patch matches of one level: 3D (mutual NN, votes) and 2D (votes), fused."""
+    e = np.zeros(0, np.int64)
+    s3, t3 = (cand.src[cand.mutual | cand.voted], cand.tgt[cand.mutual | cand.voted]) \
+        if cand is not None else (e, e)
+    s2, t2 = e, e
+    if lifted is not None and len(lifted):
+        s2, t2, _ = patch_votes(lab_s, lab_t, lifted, cfg.images.min_votes)
+        if cfg.images.fusion_rule == "prefer-2d":
+            drop = np.isin(s3, s2)
+            s3, t3 = s3[~drop], t3[~drop]
+    st.update({"coarse_3d": int(len(s3)), "coarse_2d": int(len(s2))})
+    nt = int(lab_t.max()) + 1
+    key = np.unique(np.r_[s3 * nt + t3, s2 * nt + t2])
+    return key // nt, key % nt
+
+
+def _level(src: _Epoch, tgt: _Epoch, lev: int, matches: PointMatches, pm: _Matches,
+           tree: cKDTree, cfg: RunConfig, rng: np.random.Generator, stats: dict) -> dict:
     """Estimate one rigid motion per source patch of one partition level."""
     fc = cfg.fine
     v = src.ds.size
     lab_s, lab_t = src.levels[lev], tgt.levels[lev]
-    ns, nv = int(lab_s.max() + 1), len(src.ds)
+    ns, nt, nv = int(lab_s.max() + 1), int(lab_t.max() + 1), len(src.ds)
     out = {"valid": np.zeros(nv, bool), "R": np.tile(np.eye(3), (nv, 1, 1)),
            "t": np.zeros((nv, 3)), "patch": lab_s, "madd": np.full(nv, np.nan),
-           "rmse": np.full(nv, np.nan), "frac": np.zeros(nv)}
-    cand = patch_candidates(lab_s, lab_t, src.ds.xyz, tgt.ds.xyz, src.kp, tgt.kp, src.feat,
-                            tgt.feat, matches, cfg.max_displacement, cfg.coarse)
+           "rmse": np.full(nv, np.nan), "frac": np.zeros(nv), "anchored": np.zeros(nv, bool)}
     st = stats.setdefault(f"level{lev + 1}", {"source_patches": ns})
-    if cand is None:
+    if ns <= 0 or nt <= 0:
         return out
+    cand = patch_candidates(lab_s, lab_t, src.ds.xyz, tgt.ds.xyz, src.kp, tgt.kp, src.feat,
+                            tgt.feat, matches, cfg.max_displacement, cfg.coarse) \
+        if len(src.kp) and len(tgt.kp) else None
     hyp = _Hypotheses()
-    # 1. the paper's coarse matches (mutual NN of pooled descriptors, votes) -> MADD ->
-    #    robust Kabsch on their point matches
-    coarse = np.flatnonzero(cand.mutual | cand.voted)
-    g, mi, mj = _matches_of_candidates(cand, coarse, lab_s, lab_t, matches)
-    p, q = src.ds.xyz[mi], tgt.ds.xyz[mj]
-    nc = len(coarse)
+    # 1. the paper's coarse matches (3D and 2D patch matches) -> MADD -> robust Kabsch on
+    #    the point matches of both sources inside them
+    pair_s, pair_t = _coarse_pairs(cand, lab_s, lab_t, pm.lifted, cfg, st)
+    nc = len(pair_s)
+    g, mi = _pair_of_matches(pair_s, pair_t, lab_s[pm.src], lab_t[pm.tgt], nt)
+    p, q = pm.p[mi], pm.q[mi]
     enough = np.bincount(g, minlength=nc) >= fc.min_matches
     m_val = np.full(nc, np.nan)
     keep = enough
@@ -136,57 +211,98 @@ def _level(src: _Epoch, tgt: _Epoch, lev: int, matches: PointMatches, tree: cKDT
         R, t, inl = ransac(p[sel], q[sel], g[sel], nc, fc.ransac_iterations,
                            fc.ransac_threshold_factor * v, cfg.seed)
         good = keep & (inl >= 3)
-        hyp.add(cand.src[coarse[good]], R[good], t[good], m_val[good])
+        hyp.add(pair_s[good], R[good], t[good], m_val[good])
     # 2. the translation between the centroids of the k most similar target patches
-    top = cand.top(cfg.coarse.top_k)
-    hyp.add(cand.src[top], np.tile(np.eye(3), (len(top), 1, 1)),
-            cand.tgt_centroid[cand.tgt[top]] - cand.src_centroid[cand.src[top]])
+    if cand is not None:
+        top = cand.top(cfg.coarse.top_k)
+        hyp.add(cand.src[top], np.tile(np.eye(3), (len(top), 1, 1)),
+                cand.tgt_centroid[cand.tgt[top]] - cand.src_centroid[cand.src[top]])
     # 3. no motion
     if "identity" in fc.hypotheses:
         hyp.add(np.arange(ns), np.tile(np.eye(3), (ns, 1, 1)), np.zeros((ns, 3)))
-    st.update({"target_patches": int(lab_t.max() + 1), "coarse_matches": int(nc),
+    st.update({"target_patches": nt, "coarse_matches": int(nc),
                "madd_accepted": int(keep.sum())})
-
-    scorer = _Scorer(src, lab_s, ns, tree, tgt.ds.xyz, tgt.normals, fc, v, rng)
+    if not hyp.patch:
+        return out
+    # the images fix what the geometry leaves free: their matches steer only the patches
+    # whose normals hardly vary (flat or ridge-like: a shift along them fits as well)
+    vox = np.flatnonzero(lab_s >= 0)
+    lifted = None
+    if len(pm.lifted):
+        flat_own = normal_spread(lab_s, src.normals, ns) < cfg.images.flat_spread
+        keep = lab_s[pm.lifted.src] >= 0
+        keep[keep] = flat_own[lab_s[pm.lifted.src[keep]]]
+        lifted = _subset(pm.lifted, keep)
+        st["flat_patches"] = int(flat_own.sum())
+    scorer = _Scorer(src, lab_s, ns, tree, tgt.ds.xyz, tgt.normals, lifted, cfg, rng)
     scorer.score(*hyp.arrays())
     if "neighbours" in fc.hypotheses:
         pa, pb = _patch_adjacency(lab_s, src.neighbours)
         for _ in range(fc.propagation_rounds):    # spread good motions to adjacent patches
-            use = (scorer.best_score[pb] > scorer.best_score[pa]) & scorer.plausible[pb]
+            use = (scorer.fit[pb] > scorer.fit[pa]) & scorer.plausible[pb]
             if not use.any():
                 break
             scorer.score(pa[use], scorer.R[pb[use]], scorer.t[pb[use]],
                          np.full(int(use.sum()), np.nan))
     # final ICP of each patch's winning motion on all its voxels, then the validity tests
-    vox = np.flatnonzero(lab_s >= 0)
-    R, t, frac, rmse = icp(src.ds.xyz[vox], lab_s[vox], scorer.R, scorer.t, tree, tgt.ds.xyz,
-                           fc.icp_iterations, fc.icp_distance_factor * v, fc.inlier_factor * v,
-                           scorer.normals)
+    args = (tree, tgt.ds.xyz, fc.icp_iterations, fc.icp_distance_factor * v,
+            fc.inlier_factor * v, scorer.normals)
+    R, t, frac, rmse = icp(src.ds.xyz[vox], lab_s[vox], scorer.R, scorer.t, *args)
     amb = ambiguity(src.ds.xyz[vox], lab_s[vox], src.normals[vox], R, t, tree, tgt.ds.xyz,
                     tgt.normals, fc.ambiguity_shift * v, fc.inlier_factor * v)
     st["distinctiveness_quartiles"] = np.round(np.percentile(amb, [25, 50, 75]), 3).tolist()
+    anchored = np.zeros(ns, bool)
+    flat = np.flatnonzero(amb < fc.min_distinctiveness)
+    anchors = scorer.anchors(flat, cap=None) if len(flat) else None
+    if anchors is not None:          # what the geometry leaves free, the images fix
+        sub = np.flatnonzero(np.isin(lab_s[vox], flat))
+        slot = np.searchsorted(flat, lab_s[vox][sub])
+        Ra, ta, fa, ra = icp(src.ds.xyz[vox][sub], slot, scorer.R[flat], scorer.t[flat], *args,
+                             anchors)
+        agree, total = anchors.agreement(Ra, ta)
+        ok = (agree >= cfg.images.min_anchors) & (agree >= 0.5 * total)
+        f = flat[ok]
+        R[f], t[f], frac[f], rmse[f] = Ra[ok], ta[ok], fa[ok], ra[ok]
+        anchored[f] = True
     moved = np.linalg.norm(apply(R, t, np.arange(ns), scorer.centroid) - scorer.centroid, axis=1)
     fits = (frac >= fc.min_inlier_fraction) & (rmse <= fc.max_rmse_factor * v)
     # the typical residual of this level's fits is the noise scale of the data
     noise = float(np.nanmedian(rmse[fits])) if fits.any() else np.inf
-    valid = (fits & (rmse <= fc.max_rmse_ratio * noise) & (amb >= fc.min_distinctiveness)
-             & (moved <= cfg.max_displacement))
+    valid = (fits & (rmse <= fc.max_rmse_ratio * noise)
+             & ((amb >= fc.min_distinctiveness) | anchored) & (moved <= cfg.max_displacement))
     st["residual_median"] = noise
     lv = lab_s[vox]
     out["valid"][vox] = valid[lv]
     out["R"][vox], out["t"][vox] = R[lv], t[lv]
     out["madd"][vox] = scorer.madd[lv]
     out["rmse"][vox], out["frac"][vox] = rmse[lv], frac[lv]
+    out["anchored"][vox] = anchored[lv]
     st["valid_patches"] = int(valid.sum())
+    st["anchored_patches"] = int((valid & anchored).sum())
     return out
 
 
+def _expand(ptr: np.ndarray, groups: np.ndarray, cap: int | None = None):
+    """Rows of sorted elements of each group: (row's group slot, element position)."""
+    size = ptr[groups + 1] - ptr[groups]
+    if cap is not None:
+        size = np.minimum(size, cap)
+    h = np.repeat(np.arange(len(groups)), size)
+    start = np.repeat(np.cumsum(size) - size, size)
+    return h, np.repeat(ptr[groups], size) + np.arange(len(h)) - start
+
+
 class _Scorer:
-    """Keeps the best motion of every source patch, scoring hypotheses by a short ICP."""
+    """Keeps the best motion of every source patch, scoring hypotheses by a short ICP.
+
+    With lifted image matches, a hypothesis also scores by the share of its patch's image
+    matches it agrees with, and ICP keeps them as anchors.
+    """
 
     def __init__(self, src: _Epoch, lab: np.ndarray, ns: int, tree: cKDTree,
-                 tgt_xyz: np.ndarray, tgt_normals: np.ndarray, fc, voxel: float,
-                 rng: np.random.Generator) -> None:
+                 tgt_xyz: np.ndarray, tgt_normals: np.ndarray, lifted: LiftedMatches | None,
+                 cfg: RunConfig, rng: np.random.Generator) -> None:
+        fc, voxel = cfg.fine, src.ds.size
         vox = np.flatnonzero(lab >= 0)
         rank = rank_in_group(lab[vox], rng.random(len(vox)))   # a random sample per patch
         sample = vox[rank < fc.score_points]
@@ -201,37 +317,77 @@ class _Scorer:
         self.min_frac = fc.min_inlier_fraction
         self.R, self.t = np.tile(np.eye(3), (ns, 1, 1)), np.zeros((ns, 3))
         self.best_score = np.full(ns, -np.inf)
+        self.fit = np.full(ns, -np.inf)          # the geometric part of the best score
         self.madd = np.full(ns, np.nan)
         self.plausible = np.zeros(ns, bool)
+        self.anchor_weight, self.min_anchors = cfg.images.anchor_weight, cfg.images.min_anchors
+        self.agreement_weight = cfg.images.agreement_weight
+        self.anchor_threshold = fc.ransac_threshold_factor * voxel
+        self.lifted = None
+        if lifted is not None and len(lifted):
+            la = lab[lifted.src]
+            keep = np.flatnonzero(la >= 0)
+            keep = keep[np.argsort(la[keep], kind="stable")]
+            self.lifted = (lifted.p[keep], lifted.q[keep])
+            self.aptr = np.searchsorted(la[keep], np.arange(ns + 1))
+
+    def anchors(self, patch: np.ndarray, cap: int | None = 32) -> Anchors | None:
+        """The lifted image matches of each hypothesis' patch (at most ``cap`` each)."""
+        if self.lifted is None:
+            return None
+        h, pos = _expand(self.aptr, patch, cap)
+        return Anchors(self.lifted[0][pos], self.lifted[1][pos], h, self.anchor_weight,
+                       self.anchor_threshold)
 
     def score(self, patch, R, t, madd_values) -> None:
         """Refine hypotheses (patch, R, t) by 5 ICP iterations; keep the best per patch."""
-        size = self.ptr[patch + 1] - self.ptr[patch]
-        h = np.repeat(np.arange(len(patch)), size)
-        start = np.repeat(np.cumsum(size) - size, size)
-        pts = self.sample[np.repeat(self.ptr[patch], size) + np.arange(len(h)) - start]
+        h, pos = _expand(self.ptr, patch)
+        pts = self.sample[pos]
+        anchors = self.anchors(patch)
         R2, t2, frac, rmse = icp(self.xyz[pts], h, R, t, self.tree, self.tgt, 5, self.dist,
-                                 self.inl, self.normals)
-        sc = frac - 0.5 * np.nan_to_num(rmse, nan=self.inl) / self.inl
+                                 self.inl, self.normals, anchors)
+        sc = fit = frac - 0.5 * np.nan_to_num(rmse, nan=self.inl) / self.inl
+        if anchors is not None:
+            agree, total = anchors.agreement(R2, t2)
+            sc = sc + self.agreement_weight * agree / np.maximum(total, self.min_anchors)
         win = argmin_by(patch, -sc, len(self.best_score))
         win = win[win >= 0]
         better = sc[win] > self.best_score[patch[win]]
         w, pw = win[better], patch[win[better]]
         self.R[pw], self.t[pw], self.best_score[pw] = R2[w], t2[w], sc[w]
+        self.fit[pw] = fit[w]
         self.madd[pw] = madd_values[w]
         self.plausible[pw] = (frac[w] >= self.min_frac) & (np.nan_to_num(rmse[w], nan=np.inf)
                                                             <= self.max_rmse)
 
 
+def _image_matches(src: _Epoch, tgt: _Epoch, imagery: Imagery, origin: np.ndarray,
+                   tree: cKDTree, cfg: RunConfig) -> tuple[LiftedMatches, dict]:
+    """Select the tile's images, pair their crops and lift the image matches."""
+    ic, v = cfg.images, src.ds.size
+    sv = select_images(src.ds.xyz, imagery.source, origin, v, ic.per_tile, ic.min_new_share)
+    tv = select_images(tgt.ds.xyz, imagery.target, origin, v, ic.per_tile, ic.min_new_share)
+    stats = {"source_images": [x.name for x in sv], "target_images": [x.name for x in tv]}
+    if not sv or not tv:
+        stats["fallback"] = "no image of an epoch sees the tile: 3D matches only"
+        return LiftedMatches.empty(), stats
+    pairs = crop_pairs(sv, tv, src.ds.xyz, ic.crop_size, ic.crop_overlap, ic.min_crop_share)
+    lm, st = lifted_matches(pairs, imagery.source, imagery.target, imagery.matcher, src.ds.xyz,
+                            src.normals, tgt.ds.xyz, tgt.normals, tree, v,
+                            ic.pixel_threshold, cfg.max_displacement, ic.correct_poses, cfg.seed)
+    return lm, stats | st
+
+
 def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
                   src_grey: np.ndarray | None = None, tgt_grey: np.ndarray | None = None,
-                  timer: Timer | None = None, progress=silent) -> TileEstimate:
-    """Estimate the displacement of every source point of a tile pair (3D mode).
+                  timer: Timer | None = None, progress=silent, imagery: Imagery | None = None,
+                  mode: str = "3d", origin: np.ndarray | None = None) -> TileEstimate:
+    """Estimate the displacement of every source point of a tile pair.
 
     Parameters
     ----------
     src_xyz, tgt_xyz
-        (N, 3), (M, 3) float64 points of the tile (any frame; a local origin is taken).
+        (N, 3), (M, 3) float64 points of the tile in the epochs' (world) frame.
     cfg
         Run configuration.
     src_grey, tgt_grey
@@ -240,44 +396,58 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
         Collects time per stage.
     progress
         ``progress(stage, fraction)`` callback (fractions of this tile).
+    imagery
+        Both epochs' images and the matcher (modes ``2d`` and ``fusion``).
+    mode
+        ``3d`` (point descriptors), ``2d`` (lifted image matches) or ``fusion`` (both).
+    origin
+        Local origin to subtract (default: the smallest source coordinates).
     """
     timer = timer or Timer()
     rng = np.random.default_rng(cfg.seed)
-    origin = src_xyz.min(axis=0)
+    origin = src_xyz.min(axis=0) if origin is None else np.asarray(origin, np.float64)
     s_local, t_local = src_xyz - origin, tgt_xyz - origin
+    use2d = imagery is not None and mode in ("2d", "fusion")
     with timer.stage("resolution"):
         res = mean_resolution(s_local, cfg.sampling.resolution_sample, cfg.seed)
     voxel = cfg.sampling.voxel_factor * res
     grid0 = np.minimum(s_local.min(axis=0), t_local.min(axis=0))
-    descriptor = make_descriptor(cfg.descriptor)
+    descriptor = None if use2d and mode == "2d" else make_descriptor(cfg.descriptor)
     progress("partition and descriptors", 0.05)
     with timer.stage("partition_descriptors"):
         src = _prepare(s_local, src_grey, voxel, grid0, cfg, descriptor)
         tgt = _prepare(t_local, tgt_grey, voxel, grid0, cfg, descriptor)
-    progress("point matches", 0.45)
+    progress("point matches", 0.4)
     with timer.stage("point_matches"):
         i, j, c = feature_matches(src.ds.xyz[src.kp], src.feat, tgt.ds.xyz[tgt.kp], tgt.feat,
                                   cfg.max_displacement, cfg.coarse.k_point_matches)
         matches = PointMatches(src.kp[i], tgt.kp[j], c)
         tree = cKDTree(tgt.ds.xyz)
-    stats = {"resolution": res, "voxel": voxel, "source_voxels": len(src.ds),
-             "target_voxels": len(tgt.ds), "keypoints": [len(src.kp), len(tgt.kp)],
-             "point_matches": len(matches)}
+    stats = {"mode": mode if use2d else "3d", "resolution": res,
+             "voxel": voxel, "source_voxels": len(src.ds), "target_voxels": len(tgt.ds),
+             "keypoints": [len(src.kp), len(tgt.kp)], "point_matches": len(matches)}
+    lifted = None
+    if use2d:
+        progress("image matching", 0.45)
+        with timer.stage("image_matching"):
+            lifted, stats["images"] = _image_matches(src, tgt, imagery, origin, tree, cfg)
+    pm = _Matches(src, tgt, matches, lifted)
     per_level = []
     for n, lev in enumerate(cfg.levels):
         progress(f"level {lev}", 0.5 + 0.45 * n / len(cfg.levels))
         with timer.stage(f"level{lev}"):
-            per_level.append(_level(src, tgt, lev - 1, matches, tree, cfg, rng, stats))
+            per_level.append(_level(src, tgt, lev - 1, matches, pm, tree, cfg, rng, stats))
     chosen_v = integrate_levels([r["valid"] for r in per_level], tuple(cfg.levels))
     nv = len(src.ds)
     Rv, tv = np.tile(np.eye(3), (nv, 1, 1)), np.zeros((nv, 3))
     patch_v, madd_v = np.full(nv, -1, np.int64), np.full(nv, np.nan)
-    rmse_v, frac_v = np.full(nv, np.nan), np.zeros(nv)
+    rmse_v, frac_v, anch_v = np.full(nv, np.nan), np.zeros(nv), np.zeros(nv, bool)
     for k, lev in enumerate(cfg.levels):
         sel = chosen_v == lev
         r = per_level[k]
         Rv[sel], tv[sel], patch_v[sel] = r["R"][sel], r["t"][sel], r["patch"][sel]
         madd_v[sel], rmse_v[sel], frac_v[sel] = r["madd"][sel], r["rmse"][sel], r["frac"][sel]
+        anch_v[sel] = r["anchored"][sel]
     if cfg.fine.local_selection and src.neighbours.shape[1]:
         with timer.stage("local_selection"):
             changed = 0
@@ -293,6 +463,7 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
                 chosen_v = np.where(adopt >= 0, chosen_v[take], 0).astype(np.uint8)
                 Rv, tv, patch_v = Rv[take], tv[take], patch_v[take]
                 madd_v, rmse_v, frac_v = madd_v[take], rmse_v[take], frac_v[take]
+                anch_v = anch_v[take]
                 if not moved.any():
                     break
         stats["local_selection_changed"] = changed
@@ -302,7 +473,7 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
     disp = apply(Rv, tv, pv, s_local) - s_local
     disp[chosen == 0] = np.nan
     patch = np.where(chosen > 0, patch_v[pv], -1)
-    madd_p, rmse_p, frac_p = madd_v[pv], rmse_v[pv], frac_v[pv]
     progress("tile done", 1.0)
     stats["estimated_points"] = int((chosen > 0).sum())
-    return TileEstimate(disp, chosen.astype(np.uint8), patch, madd_p, rmse_p, frac_p, res, stats)
+    return TileEstimate(disp, chosen.astype(np.uint8), patch, madd_v[pv], rmse_v[pv],
+                        frac_v[pv], (anch_v[pv] & (chosen > 0)).astype(np.uint8), res, stats)

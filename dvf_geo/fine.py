@@ -6,6 +6,8 @@ segment sums and batched 3x3 SVDs: no Python loop runs over points or patches.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -158,9 +160,37 @@ def _plane_step(x: np.ndarray, q: np.ndarray, nq: np.ndarray, group: np.ndarray,
     return dR, dt, ok
 
 
+@dataclass
+class Anchors:
+    """Point matches that ICP keeps as point-to-point terms (lifted image matches).
+
+    ``p``, ``q`` (A, 3) source and target points, ``group`` (A,) their hypothesis; an
+    anchor counts with ``weight`` while its residual is within ``threshold`` (m).
+    """
+
+    p: np.ndarray
+    q: np.ndarray
+    group: np.ndarray
+    weight: float
+    threshold: float
+
+    def agreement(self, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per hypothesis: anchors within the threshold under (R, t), and all anchors."""
+        n = len(R)
+        ok = self.residuals(R, t) <= self.threshold
+        return (np.bincount(self.group, ok, minlength=n).astype(np.int64),
+                np.bincount(self.group, minlength=n))
+
+    def residuals(self, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(apply(R, t, self.group, self.p) - self.q, axis=1)
+
+
+_AXES = np.eye(3)
+
+
 def icp(src: np.ndarray, group: np.ndarray, R: np.ndarray, t: np.ndarray, tree: cKDTree,
         tgt: np.ndarray, iterations: int, max_distance: float, inlier_distance: float,
-        tgt_normals: np.ndarray | None = None
+        tgt_normals: np.ndarray | None = None, anchors: Anchors | None = None,
         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """ICP of every group of source points against the target, all groups together.
 
@@ -182,6 +212,9 @@ def icp(src: np.ndarray, group: np.ndarray, R: np.ndarray, t: np.ndarray, tree: 
         Distance counted as an inlier in the returned score.
     tgt_normals
         (M, 3) unit normals of the target points, for point-to-plane ICP.
+    anchors
+        Point matches added to every iteration (they fix what the geometry leaves free,
+        e.g. the in-plane motion of a flat patch).
 
     Returns
     -------
@@ -198,10 +231,25 @@ def icp(src: np.ndarray, group: np.ndarray, R: np.ndarray, t: np.ndarray, tree: 
         if not w.any():
             break
         jj = np.where(w, j, 0)
+        w = w.astype(np.float64)
+        if anchors is not None and len(anchors.p):
+            wa = anchors.weight * (anchors.residuals(R, t) <= anchors.threshold)
         if tgt_normals is None:
-            R2, t2, ok = kabsch(src, tgt[jj], group, n, w.astype(np.float64))
+            if anchors is not None and len(anchors.p):
+                R2, t2, ok = kabsch(np.vstack([src, anchors.p]), np.vstack([tgt[jj], anchors.q]),
+                                    np.r_[group, anchors.group], n, np.r_[w, wa])
+            else:
+                R2, t2, ok = kabsch(src, tgt[jj], group, n, w)
         else:
-            dR, dt, ok = _plane_step(x, tgt[jj], tgt_normals[jj], group, n, w.astype(np.float64))
+            xs, qs, ns, gs, ws = x, tgt[jj], tgt_normals[jj], group, w
+            if anchors is not None and len(anchors.p):   # one plane term per axis
+                xa = apply(R, t, anchors.group, anchors.p)
+                m = len(xa)
+                xs = np.vstack([xs, np.tile(xa, (3, 1))])
+                qs = np.vstack([qs, np.tile(anchors.q, (3, 1))])
+                ns = np.vstack([ns, np.repeat(_AXES, m, axis=0)])
+                gs, ws = np.r_[gs, np.tile(anchors.group, 3)], np.r_[ws, np.tile(wa, 3)]
+            dR, dt, ok = _plane_step(xs, qs, ns, gs, n, ws)
             R2 = np.einsum("nij,njk->nik", dR, R)
             t2 = np.einsum("nij,nj->ni", dR, t) + dt
         R[ok], t[ok] = R2[ok], t2[ok]

@@ -223,6 +223,10 @@ def test_example_configuration_is_the_defaults():
 
     path = Path(__file__).resolve().parents[1] / "examples" / "config-defaults.toml"
     assert load_config(path).to_dict() == RunConfig().to_dict()
+    text = path.read_text()
+    for section, values in RunConfig().to_dict().items():      # and it lists every key
+        for key in values if isinstance(values, dict) else [section]:
+            assert f"{key} =" in text, f"{section}.{key} missing from {path.name}"
 
 
 def test_relief_marks_protrusions():
