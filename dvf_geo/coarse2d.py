@@ -32,6 +32,11 @@ class LiftedMatches:
     def __len__(self) -> int:
         return len(self.src)
 
+    def subset(self, keep: np.ndarray) -> LiftedMatches:
+        """The matches selected by a mask or index array."""
+        return LiftedMatches(self.src[keep], self.tgt[keep], self.p[keep], self.q[keep],
+                             self.score[keep])
+
     @classmethod
     def empty(cls) -> LiftedMatches:
         e = np.zeros(0, np.int64)
@@ -124,7 +129,8 @@ def lifted_matches(pairs: list[CropPair], src_images: ImageSet, tgt_images: Imag
                    matcher, src_xyz: np.ndarray, src_normals: np.ndarray,
                    tgt_xyz: np.ndarray, tgt_normals: np.ndarray, tgt_tree: cKDTree,
                    voxel: float, pixel_threshold: float, max_displacement: float,
-                   correct_poses: bool = True, seed: int = 0) -> tuple[LiftedMatches, dict]:
+                   correct_poses: bool = True, consistency: float = 1.0,
+                   seed: int = 0) -> tuple[LiftedMatches, dict]:
     """Match every crop pair and lift the pixel matches to 3D.
 
     Parameters
@@ -146,6 +152,9 @@ def lifted_matches(pairs: list[CropPair], src_images: ImageSet, tgt_images: Imag
         Longest kept 3D match (m).
     correct_poses
         Measure and remove each image pair's systematic offset (see :func:`_pose_offset`).
+    consistency
+        Keep the matches whose motion is within this many voxels of their neighbours'
+        (see :func:`consistent`); 0: keep all.
     seed
         Random seed (sampling of the offset measurement).
 
@@ -168,7 +177,11 @@ def lifted_matches(pairs: list[CropPair], src_images: ImageSet, tgt_images: Imag
     n_pix = 0
     for pr in pairs:
         m = matcher.match(_crop(src_images.image(pr.source.image_id), pr.source_window),
-                          _crop(tgt_images.image(pr.target.image_id), pr.target_window))
+                          _crop(tgt_images.image(pr.target.image_id), pr.target_window),
+                          ("source", str(src_images.folder), pr.source.image_id,
+                           pr.source_window),
+                          ("target", str(tgt_images.folder), pr.target.image_id,
+                           pr.target_window))
         if len(m) == 0:
             continue
         n_pix += len(m)
@@ -191,7 +204,7 @@ def lifted_matches(pairs: list[CropPair], src_images: ImageSet, tgt_images: Imag
                 ok = (i >= 0) & (j >= 0)
         n_lift += int(ok.sum())
         ok &= np.linalg.norm(Q - P, axis=1) <= max_displacement
-        parts.append(LiftedMatches(i[ok], j[ok], P[ok], Q[ok], score[ok]))
+        parts.append(LiftedMatches(i, j, P, Q, score).subset(ok))
     stats = {"crop_pairs": len(pairs), "pixel_matches": n_pix, "lifted": n_lift,
              "pose_offsets_px": offsets}
     if not parts:
@@ -199,8 +212,29 @@ def lifted_matches(pairs: list[CropPair], src_images: ImageSet, tgt_images: Imag
         return LiftedMatches.empty(), stats
     lm = LiftedMatches(*(np.concatenate([getattr(x, f) for x in parts])
                          for f in ("src", "tgt", "p", "q", "score")))
+    if consistency > 0:
+        keep = consistent(lm, consistency * voxel)
+        lm = lm.subset(keep)
     stats["kept"] = len(lm)
     return lm, stats
+
+
+def consistent(lm: LiftedMatches, tolerance: float, k: int = 8) -> np.ndarray:
+    """Lifted matches whose motion agrees with that of their neighbours.
+
+    A wrong image match moves its point somewhere no neighbour goes; ground moves
+    coherently. Each match is compared with the component-wise median motion of its ``k``
+    nearest matches (by source position); it is kept within ``tolerance`` (m), or when it
+    has fewer than 3 neighbours to compare with.
+    """
+    n = len(lm)
+    if n < 4:
+        return np.ones(n, bool)
+    kk = min(k + 1, n)
+    _, nb = cKDTree(lm.p).query(lm.p, k=kk)
+    d = lm.q - lm.p
+    med = np.median(d[nb[:, 1:]], axis=1)
+    return np.linalg.norm(d - med, axis=1) <= tolerance
 
 
 def patch_votes(src_lab: np.ndarray, tgt_lab: np.ndarray, lm: LiftedMatches,

@@ -163,7 +163,7 @@ class ImagesConfig:
     matcher: str = "xfeat"
     #: Weight file of a learned matcher that does not ship its weights.
     weights: str | None = None
-    max_keypoints: int = 4096
+    max_keypoints: int = 8192
     #: Images per epoch and tile, the best by z-buffered visible tile points (the paper:
     #: 1); 0: as many as add at least ``min_new_share`` of the tile's points each.
     per_tile: int = 0
@@ -173,13 +173,16 @@ class ImagesConfig:
     crop_overlap: float = 0.5
     #: A source and a target crop are matched when at least this share of the source
     #: crop's visible points is predicted inside the target crop.
-    min_crop_share: float = 0.3
+    min_crop_share: float = 0.7
     #: Lifting: a pixel match takes the nearest visible projected point within this
     #: distance (pixels), then the surface point of its ray.
     pixel_threshold: float = 5.0
     #: Measure each image pair's systematic pixel offset (camera poses off by a few
     #: pixels) against the geometry and remove it before lifting.
     correct_poses: bool = True
+    #: Keep lifted matches whose motion is within this many voxels of the median motion
+    #: of their 8 nearest matches (wrong image matches go where no neighbour goes); 0: all.
+    consistency: float = 1.0
     #: A source patch's 2D patch match is the target patch with the most lifted matches,
     #: if it has at least this many.
     min_votes: int = 3

@@ -140,10 +140,6 @@ def normal_spread(labels: np.ndarray, normals: np.ndarray, n: int) -> np.ndarray
     return ev[:, 0] / np.maximum(ev[:, 2], 1e-12)
 
 
-def _subset(lm: LiftedMatches, keep: np.ndarray) -> LiftedMatches:
-    return LiftedMatches(lm.src[keep], lm.tgt[keep], lm.p[keep], lm.q[keep], lm.score[keep])
-
-
 class _Matches:
     """The tile's point matches of both sources as positions, with their origin."""
 
@@ -232,7 +228,7 @@ def _level(src: _Epoch, tgt: _Epoch, lev: int, matches: PointMatches, pm: _Match
         flat_own = normal_spread(lab_s, src.normals, ns) < cfg.images.flat_spread
         keep = lab_s[pm.lifted.src] >= 0
         keep[keep] = flat_own[lab_s[pm.lifted.src[keep]]]
-        lifted = _subset(pm.lifted, keep)
+        lifted = pm.lifted.subset(keep)
         st["flat_patches"] = int(flat_own.sum())
     scorer = _Scorer(src, lab_s, ns, tree, tgt.ds.xyz, tgt.normals, lifted, cfg, rng)
     scorer.score(*hyp.arrays())
@@ -374,7 +370,8 @@ def _image_matches(src: _Epoch, tgt: _Epoch, imagery: Imagery, origin: np.ndarra
     pairs = crop_pairs(sv, tv, src.ds.xyz, ic.crop_size, ic.crop_overlap, ic.min_crop_share)
     lm, st = lifted_matches(pairs, imagery.source, imagery.target, imagery.matcher, src.ds.xyz,
                             src.normals, tgt.ds.xyz, tgt.normals, tree, v,
-                            ic.pixel_threshold, cfg.max_displacement, ic.correct_poses, cfg.seed)
+                            ic.pixel_threshold, cfg.max_displacement, ic.correct_poses,
+                            ic.consistency, cfg.seed)
     return lm, stats | st
 
 

@@ -204,3 +204,20 @@ def test_learned_weights_that_do_not_fit(tmp_path):
     garbage.write_bytes(b"not a checkpoint")
     with pytest.raises(ConfigError, match="cannot read weights file"):
         make_matcher("lightglue-disk", weights=str(garbage)).load()
+
+
+@pytest.mark.parametrize("name", ("xfeat", "sift"))
+def test_keyed_images_reuse_their_features(matchers, name, monkeypatch):
+    """Features of a keyed image are extracted once; the matches are the same."""
+    img0, img1, _ = synthetic_pair(H, W, seed=3)
+    matcher = make_matcher(name, threads=THREADS)
+    plain = matcher.match(img0, img1)
+    calls = []
+    extract = type(matcher)._features
+    monkeypatch.setattr(type(matcher), "_features",
+                        lambda self, g: calls.append(1) or extract(self, g))
+    for _ in range(3):
+        keyed = matcher.match(img0, img1, key0=("a", 0), key1=("b", 0))
+    assert len(calls) == 2
+    np.testing.assert_allclose(keyed.xy0, plain.xy0)
+    np.testing.assert_allclose(keyed.xy1, plain.xy1)

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import contextlib
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from collections import OrderedDict
+from typing import Any, Hashable, Protocol, runtime_checkable
 
 import cv2
 import numpy as np
@@ -59,8 +60,12 @@ class ImageMatcher(Protocol):
 
     name: str
 
-    def match(self, img0: np.ndarray, img1: np.ndarray) -> Matches2D:
-        """Match two ``HxWx3`` uint8 RGB or ``HxW`` uint8 grey images of any size."""
+    def match(self, img0: np.ndarray, img1: np.ndarray, key0: Hashable | None = None,
+              key1: Hashable | None = None) -> Matches2D:
+        """Match two ``HxWx3`` uint8 RGB or ``HxW`` uint8 grey images of any size.
+
+        Images given the same key are the same image (their features may be reused).
+        """
         ...
 
 
@@ -203,6 +208,8 @@ class BaseMatcher:
     name = "base"
     uses_torch = True
     refine_default = True
+    #: Images (grey and features) remembered by key.
+    cache_size = 128
 
     def __init__(self, max_keypoints: int = 4096, threads: int | None = None,
                  normalize: bool = True, refine: bool | None = None) -> None:
@@ -228,19 +235,47 @@ class BaseMatcher:
         _ = self.model
         return self
 
-    def match(self, img0: np.ndarray, img1: np.ndarray) -> Matches2D:
-        """Match two images; see :class:`ImageMatcher`."""
-        g0 = preprocess(img0, self.normalize)
-        g1 = preprocess(img1, self.normalize)
+    def match(self, img0: np.ndarray, img1: np.ndarray, key0: Hashable | None = None,
+              key1: Hashable | None = None) -> Matches2D:
+        """Match two images; see :class:`ImageMatcher`.
+
+        ``key0``, ``key1`` name the images (e.g. image and crop window): a matcher that
+        extracts features per image then computes them once per key and reuses them in
+        every pair the image takes part in.
+        """
+        g0, g1 = self._grey(img0, key0), self._grey(img1, key1)
         if is_blank(g0) or is_blank(g1) or self.max_keypoints <= 0:
             return Matches2D()
         with self._torch_context():
-            xy0, xy1, score = self._match(g0, g1)
+            if type(self)._features is BaseMatcher._features:
+                xy0, xy1, score = self._match(g0, g1)
+            else:
+                f0, f1 = self._feats(g0, key0), self._feats(g1, key1)
+                xy0, xy1, score = self._match_features(f0, f1, g0, g1)
         m = Matches2D(xy0, xy1, score)
         if self.refine:
             m.xy1 = refine_subpixel(g0, g1, m.xy0, m.xy1)
         m.score = np.clip(np.nan_to_num(m.score, nan=0.0), 0.0, 1.0)
         return m.subset(inside(m.xy0, g0.shape) & inside(m.xy1, g1.shape))
+
+    def _cache(self, kind: str, key: Hashable | None, make):
+        """``make()``, remembered under ``(kind, key)`` (the last :attr:`cache_size`)."""
+        if key is None:
+            return make()
+        cache = self.__dict__.setdefault("_store", OrderedDict())
+        if (kind, key) in cache:
+            cache.move_to_end((kind, key))
+            return cache[(kind, key)]
+        value = cache[(kind, key)] = make()
+        while len(cache) > self.cache_size:
+            cache.popitem(last=False)
+        return value
+
+    def _grey(self, img: np.ndarray, key: Hashable | None) -> np.ndarray:
+        return self._cache("grey", key, lambda: preprocess(img, self.normalize))
+
+    def _feats(self, grey: np.ndarray, key: Hashable | None) -> Any:
+        return self._cache("features", key, lambda: self._features(grey))
 
     def _torch_context(self) -> contextlib.AbstractContextManager:
         if not self.uses_torch:
@@ -254,4 +289,12 @@ class BaseMatcher:
         return None
 
     def _match(self, g0: np.ndarray, g1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self._match_features(self._features(g0), self._features(g1), g0, g1)
+
+    def _features(self, grey: np.ndarray) -> Any:
+        """Per-image features of a matcher that extracts them independently per image."""
+        raise NotImplementedError
+
+    def _match_features(self, f0: Any, f1: Any, g0: np.ndarray, g1: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise NotImplementedError

@@ -49,20 +49,20 @@ class SiftMatcher(BaseMatcher):
     def _build(self) -> Any:
         return cv2.SIFT_create(nfeatures=self.max_keypoints)
 
-    def _match(self, g0: np.ndarray, g1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        sift = self.model
-        k0, d0 = sift.detectAndCompute(g0, None)
-        k1, d1 = sift.detectAndCompute(g1, None)
+    def _features(self, grey: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        kp, desc = self.model.detectAndCompute(grey, None)
+        xy = np.array([k.pt for k in kp], np.float64).reshape(-1, 2) - SIFT_OFFSET
+        return xy, desc
+
+    def _match_features(self, f0, f1, g0, g1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        (k0, d0), (k1, d1) = f0, f1
         if d0 is None or d1 is None or len(k0) < 2 or len(k1) < 2:
             return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)
         fwd, ratio = _ratio_nn(d0, d1, self.ratio)
         back, _ = _ratio_nn(d1, d0, self.ratio)
         i0 = np.flatnonzero(fwd >= 0)
         i0 = i0[back[fwd[i0]] == i0]
-        i1 = fwd[i0]
-        xy0 = np.array([k0[i].pt for i in i0], np.float64).reshape(-1, 2) - SIFT_OFFSET
-        xy1 = np.array([k1[i].pt for i in i1], np.float64).reshape(-1, 2) - SIFT_OFFSET
-        return xy0, xy1, 1.0 - ratio[i0]
+        return k0[i0], k1[fwd[i0]], 1.0 - ratio[i0]
 
 
 def _ratio_nn(query: np.ndarray, train: np.ndarray, max_ratio: float, chunk: int = 2048

@@ -110,14 +110,19 @@ class XFeatMatcher(BaseMatcher):
                                          self.name, **LIGHTERGLUE_CONF)
         return xf
 
-    def _match(self, g0: np.ndarray, g1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _features(self, grey: np.ndarray) -> dict[str, torch.Tensor]:
         xf = self.model
         # XFeat* also runs at 0.6 x scale, which must still be 32 px or more
         minimum = 64 if self.name == "xfeat-semidense" else 0
-        x0, x1 = (to_tensor(pad_to_multiple(g, 32, minimum)) for g in (g0, g1))
+        x = to_tensor(pad_to_multiple(grey, 32, minimum))
         if self.name == "xfeat-semidense":
-            return _numpy(*self._semidense(xf, x0, x1))
-        f0, f1 = (self._sparse(xf, x, g.shape) for x, g in ((x0, g0), (x1, g1)))
+            return xf.detectAndComputeDense(x, top_k=self.max_keypoints)
+        return self._sparse(xf, x, grey.shape)
+
+    def _match_features(self, f0, f1, g0, g1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        xf = self.model
+        if self.name == "xfeat-semidense":
+            return _numpy(*self._semidense(xf, f0, f1))
         if min(len(f0["keypoints"]), len(f1["keypoints"])) == 0:
             return _numpy(torch.zeros(0, 2), torch.zeros(0, 2), torch.zeros(0))
         if self.name == "xfeat-lighterglue":
@@ -138,11 +143,9 @@ class XFeatMatcher(BaseMatcher):
         keep = (kp[:, 0] <= shape[1] - 1) & (kp[:, 1] <= shape[0] - 1)
         return {k: v[keep] for k, v in out.items()}
 
-    def _semidense(self, xf: Any, x0: torch.Tensor, x1: torch.Tensor
+    def _semidense(self, xf: Any, d0: dict, d1: dict
                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """XFeat*: coarse dual-scale mutual neighbours, then fine offsets in image 0."""
-        d0 = xf.detectAndComputeDense(x0, top_k=self.max_keypoints)
-        d1 = xf.detectAndComputeDense(x1, top_k=self.max_keypoints)
         i0, i1 = xf.batch_match(d0["descriptors"], d1["descriptors"])[0]
         logits = xf.net.fine_matcher(torch.cat([d0["descriptors"][0][i0],
                                                 d1["descriptors"][0][i1]], dim=-1))
