@@ -145,6 +145,8 @@ class FineConfig:
     #: (flat or ridge-like patches, whose motion geometry cannot tell).
     ambiguity_shift: float = 1.5
     min_distinctiveness: float = 1.2
+    #: ... measured against a residual of at least this many voxels (the noise level).
+    ambiguity_floor: float = 0.1
     #: Points per patch used to score hypotheses.
     score_points: int = 24
     #: Rounds of propagating motions to adjacent patches.
@@ -194,7 +196,7 @@ class ImagesConfig:
     #: (its in-plane motion then comes from the images and the geometric ambiguity test
     #: is waived).
     anchor_weight: float = 0.1
-    min_anchors: int = 6
+    min_anchors: int = 4
     #: Image matches steer the hypotheses of patches whose normal spread (smallest over
     #: largest eigenvalue of the normals' scatter) is below this: flat or ridge-like ones.
     flat_spread: float = 0.01

@@ -245,7 +245,8 @@ def _level(src: _Epoch, tgt: _Epoch, lev: int, matches: PointMatches, pm: _Match
             fc.inlier_factor * v, scorer.normals)
     R, t, frac, rmse = icp(src.ds.xyz[vox], lab_s[vox], scorer.R, scorer.t, *args)
     amb = ambiguity(src.ds.xyz[vox], lab_s[vox], src.normals[vox], R, t, tree, tgt.ds.xyz,
-                    tgt.normals, fc.ambiguity_shift * v, fc.inlier_factor * v)
+                    tgt.normals, fc.ambiguity_shift * v, fc.inlier_factor * v,
+                    fc.ambiguity_floor * v)
     st["distinctiveness_quartiles"] = np.round(np.percentile(amb, [25, 50, 75]), 3).tolist()
     anchored = np.zeros(ns, bool)
     flat = np.flatnonzero(amb < fc.min_distinctiveness)

@@ -269,14 +269,17 @@ def icp(src: np.ndarray, group: np.ndarray, R: np.ndarray, t: np.ndarray, tree: 
 
 def ambiguity(src: np.ndarray, group: np.ndarray, normals: np.ndarray, R: np.ndarray,
               t: np.ndarray, tree: cKDTree, tgt: np.ndarray, tgt_normals: np.ndarray,
-              shift: float, cap: float) -> np.ndarray:
+              shift: float, cap: float, floor: float = 0.0) -> np.ndarray:
     """How distinct each group's fit is: RMS point-to-plane distance after an in-plane
     shift over before.
 
     Each group's points, moved by its motion, are shifted by ``shift`` along the four
     in-plane directions of the group's mean surface; a flat or ridge-like surface fits about
     as well after the shift (ratio near 1), a rough one much worse. Distances are measured
-    to the tangent plane of the nearest target point and capped at ``cap``.
+    to the tangent plane of the nearest target point and capped at ``cap``; the residual
+    before the shift counts as at least ``floor`` (the data's noise level), so that a
+    fit that is nearly perfect (a noise-free plane) is not called distinct by a ratio of
+    two tiny numbers.
 
     Returns
     -------
@@ -299,7 +302,7 @@ def ambiguity(src: np.ndarray, group: np.ndarray, normals: np.ndarray, R: np.nda
         return np.sqrt(np.bincount(group, d * d, minlength=n)
                        / np.maximum(np.bincount(group, minlength=n), 1))
 
-    base = np.maximum(rms(x), 1e-6)
+    base = np.maximum(rms(x), max(floor, 1e-6))
     ratio = np.full(n, np.inf)
     for direction in (t1, -t1, t2, -t2):
         ratio = np.minimum(ratio, rms(x + shift * direction[group]) / base)

@@ -18,3 +18,9 @@ echo "== dvf-geo 3d mode"
 $DVF run --source "$OUT/scene/source.laz" --target "$OUT/scene/target.laz" \
   --out "$OUT/dvf3d" --mode 3d --overwrite
 $DVF evaluate --dvf "$OUT/dvf3d/displacements.laz" --truth "$OUT/scene" --json "$OUT/score-dvf3d.json"
+echo "== dvf-geo fusion mode (point clouds + the camera images)"
+$DVF run --source "$OUT/scene/source.laz" --target "$OUT/scene/target.laz" \
+  --source-images "$OUT/scene/images/source" --source-cameras "$OUT/scene/cameras/source" \
+  --target-images "$OUT/scene/images/target" --target-cameras "$OUT/scene/cameras/target" \
+  --out "$OUT/dvf" --overwrite
+$DVF evaluate --dvf "$OUT/dvf/displacements.laz" --truth "$OUT/scene" --json "$OUT/score-dvf.json"

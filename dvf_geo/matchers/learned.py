@@ -28,14 +28,8 @@ import torch
 from dvf_geo.errors import ConfigError
 
 from .base import BaseMatcher, pad_to_multiple
-from .nets import (
-    build_lightglue,
-    load_checkpoint,
-    load_into,
-    run_lightglue,
-    strip_prefix,
-    to_tensor,
-)
+from .nets import (build_lightglue, load_checkpoint, load_into, run_lightglue, strip_prefix,
+                   to_tensor)
 
 #: ALIKED variants tried in turn until one fits the weights (n16rot has n16's shapes).
 ALIKED_MODELS = ("aliked-n16", "aliked-n32", "aliked-t16")

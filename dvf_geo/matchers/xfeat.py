@@ -33,14 +33,8 @@ import numpy as np
 import torch
 
 from .base import BaseMatcher, pad_to_multiple
-from .nets import (
-    build_lightglue,
-    load_checkpoint,
-    load_into,
-    run_lightglue,
-    strip_prefix,
-    to_tensor,
-)
+from .nets import (build_lightglue, load_checkpoint, load_into, run_lightglue, strip_prefix,
+                   to_tensor)
 
 MODES = ("xfeat", "xfeat-semidense", "xfeat-lighterglue")
 
