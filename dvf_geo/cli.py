@@ -126,6 +126,34 @@ def evaluate(dvf, truth, json_path):
 
 
 @main.command()
+@click.option("--dvf", "dvf", required=True, multiple=True, type=click.Path(dir_okay=False),
+              help="Displacement file (displacements.laz); repeat for a time series (one "
+              "combined table with a run column).")
+@click.option("--stations", required=True, type=click.Path(dir_okay=False),
+              help="Stations CSV: name,x,y,z,dx,dy,dz (+ any columns, kept).")
+@click.option("--out", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--radius", type=click.FloatRange(min=0, min_open=True), default=15.0,
+              show_default=True, help="Radius (m) of the mean of the estimates per station.")
+@click.option("--columns", multiple=True, metavar="FIELD=HEADER,...",
+              help="Header names of the contract's fields in the file, e.g. name=ID,x=E,y=N.")
+@click.option("--stations-crs", metavar="CRS",
+              help="CRS of the stations (e.g. EPSG:2056); reprojected to the field's CRS.")
+@click.option("--station-radius", multiple=True, metavar="NAME=METRES",
+              help="Radius of one station (repeatable), e.g. T5=2.5.")
+@overwrite_option
+@progress_options
+def compare(dvf, stations, out, radius, columns, stations_crs, station_radius, overwrite,
+            progress, quiet):
+    """Compare displacement fields with GNSS / total-station check points."""
+    from .compare import compare as _compare, format_table, parse_columns, parse_station_radius
+
+    report = _compare(list(dvf), stations, out, radius, parse_columns(columns), stations_crs,
+                      parse_station_radius(station_radius), overwrite, progress.log, progress)
+    if not quiet:
+        click.echo(format_table(report))
+
+
+@main.command()
 @click.option("--source", required=True, type=click.Path(dir_okay=False),
               help="Epoch 1 point cloud (LAS/LAZ/COPC/PLY).")
 @click.option("--target", required=True, type=click.Path(dir_okay=False),

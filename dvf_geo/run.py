@@ -13,18 +13,25 @@ from .config import RunConfig
 from .engine import Imagery
 from .epochs import load_epochs
 from .errors import InputError
+from .gis import write_gpkg
 from .output import write_dvf
 from .pipeline import run_tiles
 from .progress import silent
 from .resolution import mean_resolution, spatial_coverage
 from .runinfo import Timer, prepare_out_dir, versions, write_json
 
-PRODUCTS = ("displacements.laz", "run.json")
+PRODUCTS = ("displacements.laz", "displacements.gpkg", "run.json")
+#: Most points in displacements.gpkg's point layer (more are thinned on a voxel grid).
+GPKG_MAX_POINTS = 200_000
+#: displacements.gpkg's names of the extra dimensions.
+_GPKG_COLUMNS = {"DVFPatch": "patch", "DVFMADD": "madd", "DVFResidual": "residual",
+                 "DVFInliers": "inliers", "DVFImage": "image_anchored", "DVFTile": "tile"}
 METHODS = ("dvf", "c2c", "m3c2", "piecewise-icp")
 _EXTRA_DESCRIPTIONS = {"DVFPatch": "patch id at the chosen level", "DVFMADD": "MADD (m)",
                        "DVFResidual": "ICP RMS residual (m)",
                        "DVFInliers": "share of patch fitting target",
-                 "DVFImage": "1: motion anchored by image matches", "DVFTile": "tile index"}
+                       "DVFImage": "1: motion anchored by image matches",
+                       "DVFTile": "tile index"}
 _IMAGE_OPTIONS = ("source_images", "source_cameras", "target_images", "target_cameras")
 
 
@@ -91,7 +98,7 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
     source, target
         The two epochs (LAS/LAZ/COPC/PLY).
     out
-        Output folder (``displacements.laz``, ``run.json``).
+        Output folder (``displacements.laz``, ``displacements.gpkg``, ``run.json``).
     cfg
         Run configuration (defaults: :class:`RunConfig`).
     method
@@ -145,6 +152,8 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
     progress("write", 0.92)
     with timer.stage("write"):
         write_dvf(out / "displacements.laz", src, d, level, extra, _EXTRA_DESCRIPTIONS)
+        gpkg = write_gpkg(out / "displacements.gpkg", src, d, level,
+                          {_GPKG_COLUMNS.get(k, k): v for k, v in extra.items()}, GPKG_MAX_POINTS)
     res = mean_resolution(src.xyz, 200_000)
     valid = level > 0
     info = {
@@ -157,6 +166,8 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
         "mean_resolution_m": res,
         "coverage": spatial_coverage(src.xyz, valid, res),
         "tiles": tiles,
+        "gpkg": {k: gpkg[k] for k in ("points", "estimated_points", "voxel_size_m", "arrows",
+                                      "arrow_spacing_m", "styles")},
     }
     write_json(out / "run.json", info)
     progress("done", 1.0)

@@ -39,8 +39,8 @@ def test_tiled_run_matches_and_resumes(tiny_scene, tmp_path):
     assert (tiles >= 0).all()                      # every point belongs to exactly one tile
     # an interrupted run (products gone, tile results kept) resumes every finished tile
     # and gives the same output
-    (tmp_path / "t" / "displacements.laz").unlink()
-    (tmp_path / "t" / "run.json").unlink()
+    for product in ("displacements.laz", "displacements.gpkg", "run.json"):
+        (tmp_path / "t" / product).unlink()
     info2 = run(tiny_scene / "source.laz", tiny_scene / "target.laz", tmp_path / "t", cfg)
     assert all(t.get("resumed") for t in info2["tiles"] if t["status"] == "done")
     _, d2, level2 = read_dvf(tmp_path / "t" / "displacements.laz")
