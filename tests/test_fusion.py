@@ -284,3 +284,15 @@ def test_cli_bad_images_is_one_line(scene_copy, tmp_path):
     assert res.exit_code != 0
     line = res.output.strip()
     assert line.startswith("dvfgeo: error:") and "\n" not in line and victim.name in line
+
+
+def test_tiled_fusion_run(tiny_scene, tmp_path):
+    cfg = from_dict({**FAST, "tiling": {"max_points_per_tile": 8000}, "max_displacement": 5.0})
+    info = run(tiny_scene / "source.laz", tiny_scene / "target.laz", tmp_path / "t", cfg,
+               **_run_args(tiny_scene))
+    done = [t for t in info["tiles"] if t["status"] == "done"]
+    assert len(info["tiles"]) >= 3 and done
+    assert all("images" in t["stats"] for t in done)        # every tile selects its images
+    assert sum(t["stats"]["images"].get("kept", 0) for t in done) > 0
+    cloud, d, level = read_dvf(tmp_path / "t" / "displacements.laz")
+    assert (cloud.dims["DVFTile"] >= 0).all() and (level > 0).mean() > 0.5
