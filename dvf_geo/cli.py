@@ -194,5 +194,26 @@ def run(source, target, out, mode, source_images, source_cameras, target_images,
                               | {"total_s": info["timings_s"]["total"]}))
 
 
+@main.group()
+def pdal() -> None:
+    """PDAL pipelines (pdal_pipelines/*.json), with or without PDAL installed."""
+
+
+@pdal.command("run")
+@click.argument("pipeline", type=click.Path(dir_okay=False))
+@click.option("--set", "sets", multiple=True, metavar="STAGE.OPTION=VALUE",
+              help="Override an option, PDAL's way (repeatable), e.g. "
+              "readers.las.filename=in.laz or stage.TAG.option=value.")
+@overwrite_option
+@progress_options
+def pdal_run(pipeline, sets, overwrite, progress, quiet):
+    """Run a PDAL pipeline JSON (PDAL's Python bindings if installed, else built in)."""
+    from .pdal import run_pipeline
+
+    info = run_pipeline(pipeline, sets, overwrite, log=progress.log)
+    if not quiet:
+        click.echo(json.dumps(info))
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()
