@@ -194,6 +194,24 @@ def run(source, target, out, mode, source_images, source_cameras, target_images,
                               | {"total_s": info["timings_s"]["total"]}))
 
 
+@main.command()
+@click.argument("run_dir", type=click.Path(file_okay=False))
+@click.option("--compare", "compare_dir", type=click.Path(file_okay=False),
+              help="Folder of a dvfgeo compare result (compare.json): adds the stations "
+              "figure and table.")
+@click.option("--out", type=click.Path(dir_okay=False),
+              help="HTML file (default RUN_DIR/report.html; figures in RUN_DIR/report/).")
+@overwrite_option
+@progress_options
+def report(run_dir, compare_dir, out, overwrite, progress, quiet):
+    """Write a self-contained HTML report (and PNG figures) of a run folder."""
+    from .report import write_report
+
+    path = write_report(run_dir, compare_dir, out, overwrite, progress)
+    if not quiet:
+        click.echo(str(path))
+
+
 @main.group()
 def pdal() -> None:
     """PDAL pipelines (pdal_pipelines/*.json), with or without PDAL installed."""

@@ -24,3 +24,7 @@ $DVF run --source "$OUT/scene/source.laz" --target "$OUT/scene/target.laz" \
   --target-images "$OUT/scene/images/target" --target-cameras "$OUT/scene/cameras/target" \
   --out "$OUT/dvf" --overwrite
 $DVF evaluate --dvf "$OUT/dvf/displacements.laz" --truth "$OUT/scene" --json "$OUT/score-dvf.json"
+echo "== comparison with the simulated check points (GNSS / total station), and the report"
+$DVF compare --dvf "$OUT/dvf/displacements.laz" --stations "$OUT/scene/stations.csv" \
+  --out "$OUT/compare" --overwrite
+$DVF report "$OUT/dvf" --compare "$OUT/compare" --overwrite
