@@ -162,3 +162,15 @@ def test_write_refuses_unrepresentable(tmp_path):
     with pytest.raises(PointCloudError, match="NaN"):
         write_points(tmp_path / "n.laz", cloud)
     assert not list(tmp_path.iterdir())  # nothing half-written
+
+
+def test_laz_is_compressed_and_las_is_not(tmp_path):
+    import laspy
+
+    rng = np.random.default_rng(1)
+    cloud = PointCloud(xyz=rng.random((5000, 3)) * 100 + [2.6e6, 1.2e6, 500.0])
+    for suffix, compressed in ((".laz", True), (".las", False)):
+        path = write_points(tmp_path / f"c{suffix}", cloud)
+        with laspy.open(path) as f:
+            assert f.header.are_points_compressed is compressed
+    assert (tmp_path / "c.laz").stat().st_size < 0.6 * (tmp_path / "c.las").stat().st_size

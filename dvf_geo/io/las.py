@@ -191,8 +191,10 @@ def write_las(path: str | os.PathLike, cloud: PointCloud,
             las["scan_angle"] = np.rint(arr.astype(np.float64) / 0.006).astype(np.int16)
     for name, arr in extra.items():
         las[name] = arr
-    with atomic_path(path) as tmp:
-        las.write(str(tmp), do_compress=path.suffix.lower() == ".laz")
+    with atomic_path(path) as tmp, open(tmp, "wb") as stream:
+        # a stream, not the path: laspy decides compression from a path's extension, and
+        # the temporary name does not end in .laz
+        las.write(stream, do_compress=path.suffix.lower() == ".laz")
     return path
 
 
