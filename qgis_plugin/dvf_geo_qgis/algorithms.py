@@ -1,0 +1,397 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Processing algorithms of the dvf-geo provider: each one runs the ``dvfgeo`` CLI."""
+
+import json
+import os
+from pathlib import Path
+
+from qgis.core import (
+    Qgis,
+    QgsProcessingAlgorithm,
+    QgsProcessingContext,
+    QgsProcessingOutputFile,
+    QgsProcessingOutputFolder,
+    QgsProcessingOutputHtml,
+    QgsProcessingOutputString,
+    QgsProcessingParameterBoolean,
+    QgsProcessingParameterCrs,
+    QgsProcessingParameterEnum,
+    QgsProcessingParameterFile,
+    QgsProcessingParameterFolderDestination,
+    QgsProcessingParameterNumber,
+    QgsProcessingParameterString,
+    QgsVectorLayer,
+)
+from qgis.PyQt.QtCore import QCoreApplication
+from qgis.PyQt.QtGui import QIcon
+
+from .runner import run_dvfgeo
+
+PLUGIN_DIR = Path(__file__).resolve().parent
+
+
+def _enum(new_path, old_owner, old_name):
+    """An enum value from its QGIS >= 3.36 scoped location, else the old one (3.22)."""
+    obj = Qgis
+    try:
+        for part in new_path.split("."):
+            obj = getattr(obj, part)
+        return obj
+    except AttributeError:
+        return getattr(old_owner, old_name)
+
+
+FILE_BEHAVIOR = _enum("ProcessingFileParameterBehavior.File", QgsProcessingParameterFile, "File")
+FOLDER_BEHAVIOR = _enum("ProcessingFileParameterBehavior.Folder", QgsProcessingParameterFile, "Folder")
+NUMBER_DOUBLE = _enum("ProcessingNumberParameterType.Double", QgsProcessingParameterNumber, "Double")
+NUMBER_INTEGER = _enum("ProcessingNumberParameterType.Integer", QgsProcessingParameterNumber, "Integer")
+
+
+def style_path(name):
+    """A .qml style shipped with the plugin (or, in the repository, in qgis_plugin/styles)."""
+    for folder in (PLUGIN_DIR / "styles", PLUGIN_DIR.parent / "styles"):
+        if (folder / name).is_file():
+            return str(folder / name)
+    return None
+
+
+def load_vector(context, feedback, path, layer_name, display_name, style=None, output_name=None):
+    """Load a GeoPackage layer (with a .qml style) into the project when the algorithm ends."""
+    layer = QgsVectorLayer(f"{path}|layername={layer_name}", display_name, "ogr")
+    if not layer.isValid():
+        feedback.reportError(f"Could not open layer {layer_name} of {path}")
+        return None
+    qml = style_path(style) if style else None
+    if qml:
+        message, ok = layer.loadNamedStyle(qml)
+        if not ok:
+            feedback.pushInfo(f"Style {qml} not applied: {message}")
+    context.temporaryLayerStore().addMapLayer(layer)
+    details = QgsProcessingContext.LayerDetails(display_name, context.project(), output_name or "")
+    context.addLayerToLoadOnCompletion(layer.id(), details)
+    return layer
+
+
+def load_point_cloud(context, feedback, path, display_name):
+    """Try to load a LAZ file as a point cloud layer; log (not fail) when QGIS cannot read it."""
+    try:
+        from qgis.core import QgsPointCloudLayer
+    except ImportError:
+        feedback.pushInfo("This QGIS has no point cloud layers; not loading " + path)
+        return None
+    try:
+        layer = QgsPointCloudLayer(path, display_name, "pdal")
+    except Exception as e:  # noqa: BLE001 - depends on the QGIS build
+        feedback.pushInfo(f"Could not load {path} as a point cloud layer: {e}")
+        return None
+    if not layer.isValid():
+        feedback.pushInfo(f"This QGIS build cannot read {os.path.basename(path)} as a point cloud "
+                          "(no PDAL point cloud provider); the GeoPackage layers carry the result")
+        return None
+    context.temporaryLayerStore().addMapLayer(layer)
+    context.addLayerToLoadOnCompletion(
+        layer.id(), QgsProcessingContext.LayerDetails(display_name, context.project(), ""))
+    return layer
+
+
+class DvfGeoAlgorithm(QgsProcessingAlgorithm):
+    """Shared bits of the dvf-geo algorithms."""
+
+    def tr(self, text):
+        return QCoreApplication.translate("dvfgeo", text)
+
+    def createInstance(self):
+        return type(self)()
+
+    def icon(self):
+        return QIcon(str(PLUGIN_DIR / "icon.svg"))
+
+    def groupId(self):
+        return ""
+
+    def group(self):
+        return ""
+
+    def _optional_path(self, parameters, name, context):
+        value = self.parameterAsString(parameters, name, context)
+        return value.strip() if value and value.strip() else None
+
+
+class EstimateAlgorithm(DvfGeoAlgorithm):
+    SOURCE, TARGET = "SOURCE", "TARGET"
+    SOURCE_IMAGES, SOURCE_CAMERAS = "SOURCE_IMAGES", "SOURCE_CAMERAS"
+    TARGET_IMAGES, TARGET_CAMERAS = "TARGET_IMAGES", "TARGET_CAMERAS"
+    MODE, MAX_DISPLACEMENT, CONFIG = "MODE", "MAX_DISPLACEMENT", "CONFIG"
+    REPORT, LOAD, OVERWRITE, OUTPUT = "REPORT", "LOAD_LAYERS", "OVERWRITE", "OUTPUT"
+    MODES = ("auto", "fusion", "3d", "2d")
+
+    def name(self):
+        return "estimate"
+
+    def displayName(self):
+        return self.tr("Estimate displacement field")
+
+    def shortHelpString(self):
+        return self.tr(
+            "Estimates the dense 3D displacement field from the epoch 1 (source) point cloud to "
+            "the epoch 2 (target) one with dvf-geo (runs the dvfgeo command line).\n\n"
+            "Point clouds: LAS, LAZ, COPC or PLY files in a projected CRS.\n"
+            "Images (optional): for each epoch a folder of camera images and a folder with the "
+            "COLMAP text model (cameras.txt, images.txt) of those images.\n"
+            "Mode: auto (fusion when images are given, else 3d), fusion (point descriptors and "
+            "image matches), 3d (point descriptors only) or 2d (image matches lifted to 3D).\n"
+            "Maximum displacement: the largest displacement expected, in metres (empty: 10 m or "
+            "the configuration file's).\n"
+            "Configuration file: an optional TOML file (see dvf_geo.config).\n\n"
+            "The output folder receives displacements.laz, displacements.gpkg (layers "
+            "'displacements' and 'arrows'), run.json and, unless disabled, report.html. The "
+            "GeoPackage layers are loaded with their styles; the LAZ is loaded as a point cloud "
+            "layer when this QGIS build can read it.")
+
+    def initAlgorithm(self, config=None):
+        pc_filter = self.tr("Point clouds (*.las *.laz *.copc.laz *.ply);;All files (*.*)")
+        self.addParameter(QgsProcessingParameterFile(
+            self.SOURCE, self.tr("Epoch 1 (source) point cloud"), behavior=FILE_BEHAVIOR,
+            fileFilter=pc_filter))
+        self.addParameter(QgsProcessingParameterFile(
+            self.TARGET, self.tr("Epoch 2 (target) point cloud"), behavior=FILE_BEHAVIOR,
+            fileFilter=pc_filter))
+        for name, label in ((self.SOURCE_IMAGES, "Epoch 1 image folder"),
+                            (self.SOURCE_CAMERAS, "Epoch 1 camera model folder (COLMAP text)"),
+                            (self.TARGET_IMAGES, "Epoch 2 image folder"),
+                            (self.TARGET_CAMERAS, "Epoch 2 camera model folder (COLMAP text)")):
+            self.addParameter(QgsProcessingParameterFile(
+                name, self.tr(label), behavior=FOLDER_BEHAVIOR, optional=True))
+        self.addParameter(QgsProcessingParameterEnum(
+            self.MODE, self.tr("Mode"), options=list(self.MODES), defaultValue=0))
+        self.addParameter(QgsProcessingParameterNumber(
+            self.MAX_DISPLACEMENT, self.tr("Maximum displacement (m)"), type=NUMBER_DOUBLE,
+            optional=True, minValue=0.0))
+        self.addParameter(QgsProcessingParameterFile(
+            self.CONFIG, self.tr("Configuration file (TOML)"), behavior=FILE_BEHAVIOR,
+            fileFilter=self.tr("TOML (*.toml);;All files (*.*)"), optional=True))
+        self.addParameter(QgsProcessingParameterBoolean(
+            self.REPORT, self.tr("Write the HTML report"), defaultValue=True))
+        self.addParameter(QgsProcessingParameterBoolean(
+            self.LOAD, self.tr("Load the results into the project"), defaultValue=True))
+        self.addParameter(QgsProcessingParameterBoolean(
+            self.OVERWRITE, self.tr("Replace existing outputs"), defaultValue=False))
+        self.addParameter(QgsProcessingParameterFolderDestination(
+            self.OUTPUT, self.tr("Output folder")))
+        self.addOutput(QgsProcessingOutputFile("DISPLACEMENTS_LAZ", self.tr("Displacements (LAZ)")))
+        self.addOutput(QgsProcessingOutputFile("DISPLACEMENTS_GPKG", self.tr("Displacements (GeoPackage)")))
+        self.addOutput(QgsProcessingOutputFile("RUN_JSON", self.tr("Run information (run.json)")))
+        self.addOutput(QgsProcessingOutputHtml("REPORT_HTML", self.tr("Report")))
+
+    def processAlgorithm(self, parameters, context, feedback):
+        out = self.parameterAsString(parameters, self.OUTPUT, context)
+        args = ["run", "--source", self.parameterAsFile(parameters, self.SOURCE, context),
+                "--target", self.parameterAsFile(parameters, self.TARGET, context), "--out", out]
+        mode = self.MODES[self.parameterAsEnum(parameters, self.MODE, context)]
+        if mode != "auto":
+            args += ["--mode", mode]
+        for name, flag in ((self.SOURCE_IMAGES, "--source-images"),
+                           (self.SOURCE_CAMERAS, "--source-cameras"),
+                           (self.TARGET_IMAGES, "--target-images"),
+                           (self.TARGET_CAMERAS, "--target-cameras"),
+                           (self.CONFIG, "--config")):
+            value = self._optional_path(parameters, name, context)
+            if value:
+                args += [flag, value]
+        if parameters.get(self.MAX_DISPLACEMENT) not in (None, ""):
+            value = self.parameterAsDouble(parameters, self.MAX_DISPLACEMENT, context)
+            if value > 0:
+                args += ["--max-displacement", repr(value)]
+        overwrite = self.parameterAsBoolean(parameters, self.OVERWRITE, context)
+        if overwrite:
+            args.append("--overwrite")
+        write_report = self.parameterAsBoolean(parameters, self.REPORT, context)
+
+        run_dvfgeo(args, feedback, (0.0, 90.0 if write_report else 100.0))
+        outdir = Path(out)
+        results = {self.OUTPUT: out,
+                   "DISPLACEMENTS_LAZ": str(outdir / "displacements.laz"),
+                   "DISPLACEMENTS_GPKG": str(outdir / "displacements.gpkg"),
+                   "RUN_JSON": str(outdir / "run.json"),
+                   "REPORT_HTML": None}
+        if write_report and not feedback.isCanceled():
+            feedback.pushInfo(self.tr("Writing the report"))
+            report_args = ["report", out] + (["--overwrite"] if overwrite else [])
+            run_dvfgeo(report_args, feedback, (90.0, 100.0))
+            results["REPORT_HTML"] = str(outdir / "report.html")
+        if self.parameterAsBoolean(parameters, self.LOAD, context):
+            gpkg = results["DISPLACEMENTS_GPKG"]
+            load_vector(context, feedback, gpkg, "displacements", "dvf-geo displacements",
+                        "displacements.qml")
+            load_vector(context, feedback, gpkg, "arrows", "dvf-geo arrows", "arrows.qml")
+            load_point_cloud(context, feedback, results["DISPLACEMENTS_LAZ"],
+                             "dvf-geo displacements (LAZ)")
+        return results
+
+
+class CompareAlgorithm(DvfGeoAlgorithm):
+    DVF, STATIONS, RADIUS, COLUMNS, STATIONS_CRS = "DVF", "STATIONS", "RADIUS", "COLUMNS", "STATIONS_CRS"
+    LOAD, OVERWRITE, OUTPUT = "LOAD_LAYERS", "OVERWRITE", "OUTPUT"
+
+    def name(self):
+        return "compare"
+
+    def displayName(self):
+        return self.tr("Compare with stations")
+
+    def shortHelpString(self):
+        return self.tr(
+            "Compares a displacement field (displacements.laz of an Estimate run) with GNSS or "
+            "total-station check points (runs dvfgeo compare).\n\n"
+            "Stations: a CSV file with the columns name,x,y,z,dx,dy,dz (other columns are kept); "
+            "other header names can be mapped with 'Column names', e.g. name=ID,x=E,y=N.\n"
+            "Radius: the estimates within this distance (m) of a station are averaged.\n"
+            "Stations CRS: when the stations are in another CRS than the field, they are "
+            "reprojected.\n\n"
+            "The output folder receives stations.csv, stations.gpkg (layer 'stations', loaded "
+            "into the project) and compare.json.")
+
+    def initAlgorithm(self, config=None):
+        self.addParameter(QgsProcessingParameterFile(
+            self.DVF, self.tr("Displacement field (displacements.laz)"), behavior=FILE_BEHAVIOR,
+            fileFilter=self.tr("LAZ/LAS (*.laz *.las);;All files (*.*)")))
+        self.addParameter(QgsProcessingParameterFile(
+            self.STATIONS, self.tr("Stations (CSV)"), behavior=FILE_BEHAVIOR,
+            fileFilter=self.tr("CSV (*.csv *.txt);;All files (*.*)")))
+        self.addParameter(QgsProcessingParameterNumber(
+            self.RADIUS, self.tr("Radius (m)"), type=NUMBER_DOUBLE, defaultValue=15.0,
+            minValue=0.001))
+        self.addParameter(QgsProcessingParameterString(
+            self.COLUMNS, self.tr("Column names (FIELD=HEADER,...)"), optional=True))
+        self.addParameter(QgsProcessingParameterCrs(
+            self.STATIONS_CRS, self.tr("Stations CRS (if not the field's)"), optional=True))
+        self.addParameter(QgsProcessingParameterBoolean(
+            self.LOAD, self.tr("Load the stations layer into the project"), defaultValue=True))
+        self.addParameter(QgsProcessingParameterBoolean(
+            self.OVERWRITE, self.tr("Replace existing outputs"), defaultValue=False))
+        self.addParameter(QgsProcessingParameterFolderDestination(
+            self.OUTPUT, self.tr("Output folder")))
+        self.addOutput(QgsProcessingOutputFile("STATIONS_CSV", self.tr("Stations table (CSV)")))
+        self.addOutput(QgsProcessingOutputFile("STATIONS_GPKG", self.tr("Stations (GeoPackage)")))
+        self.addOutput(QgsProcessingOutputFile("COMPARE_JSON", self.tr("Summary (compare.json)")))
+
+    def processAlgorithm(self, parameters, context, feedback):
+        out = self.parameterAsString(parameters, self.OUTPUT, context)
+        args = ["compare", "--dvf", self.parameterAsFile(parameters, self.DVF, context),
+                "--stations", self.parameterAsFile(parameters, self.STATIONS, context),
+                "--out", out,
+                "--radius", repr(self.parameterAsDouble(parameters, self.RADIUS, context))]
+        columns = self._optional_path(parameters, self.COLUMNS, context)
+        if columns:
+            args += ["--columns", columns]
+        crs = self.parameterAsCrs(parameters, self.STATIONS_CRS, context)
+        if crs is not None and crs.isValid():
+            args += ["--stations-crs", crs.authid() or crs.toWkt()]
+        if self.parameterAsBoolean(parameters, self.OVERWRITE, context):
+            args.append("--overwrite")
+        run_dvfgeo(args, feedback)
+        outdir = Path(out)
+        results = {self.OUTPUT: out, "STATIONS_CSV": str(outdir / "stations.csv"),
+                   "STATIONS_GPKG": str(outdir / "stations.gpkg"),
+                   "COMPARE_JSON": str(outdir / "compare.json")}
+        if self.parameterAsBoolean(parameters, self.LOAD, context):
+            load_vector(context, feedback, results["STATIONS_GPKG"], "stations", "dvf-geo stations")
+        return results
+
+
+class PdalPipelineAlgorithm(DvfGeoAlgorithm):
+    PIPELINE, SETS, OVERWRITE = "PIPELINE", "SETS", "OVERWRITE"
+
+    def name(self):
+        return "pdalpipeline"
+
+    def displayName(self):
+        return self.tr("Run a PDAL pipeline")
+
+    def shortHelpString(self):
+        return self.tr(
+            "Runs a PDAL pipeline JSON file (e.g. one of pdal_pipelines/*.json) with dvfgeo pdal "
+            "run: with PDAL's Python bindings when installed, else with dvf-geo's built-in "
+            "readers and writers.\n\n"
+            "Overrides: options to replace, PDAL's way, one per line, e.g. "
+            "readers.las.filename=in.laz or stage.TAG.option=value.")
+
+    def initAlgorithm(self, config=None):
+        self.addParameter(QgsProcessingParameterFile(
+            self.PIPELINE, self.tr("Pipeline (JSON)"), behavior=FILE_BEHAVIOR,
+            fileFilter=self.tr("PDAL pipeline (*.json);;All files (*.*)")))
+        self.addParameter(QgsProcessingParameterString(
+            self.SETS, self.tr("Overrides (STAGE.OPTION=VALUE, one per line)"), multiLine=True,
+            optional=True))
+        self.addParameter(QgsProcessingParameterBoolean(
+            self.OVERWRITE, self.tr("Replace existing outputs"), defaultValue=False))
+        self.addOutput(QgsProcessingOutputString("RESULT", self.tr("Result (JSON)")))
+
+    def processAlgorithm(self, parameters, context, feedback):
+        args = ["pdal", "run", self.parameterAsFile(parameters, self.PIPELINE, context)]
+        sets = self.parameterAsString(parameters, self.SETS, context) or ""
+        for item in sets.splitlines():
+            if item.strip():
+                args += ["--set", item.strip()]
+        if self.parameterAsBoolean(parameters, self.OVERWRITE, context):
+            args.append("--overwrite")
+        return {"RESULT": json.dumps(run_dvfgeo(args, feedback))}
+
+
+class SimulateAlgorithm(DvfGeoAlgorithm):
+    PRESET, SEED, POSE_ERROR, OVERWRITE, OUTPUT = "PRESET", "SEED", "POSE_ERROR_PX", "OVERWRITE", "OUTPUT"
+    PRESETS = ("small", "medium", "large")
+
+    def name(self):
+        return "simulate"
+
+    def displayName(self):
+        return self.tr("Simulate a demo scene")
+
+    def shortHelpString(self):
+        return self.tr(
+            "Generates a simulated two-epoch TLS scene (a landslide) with camera images and "
+            "ground truth, to try the other algorithms (runs dvfgeo simulate).\n\n"
+            "Preset: scene size (source points: small 150k, medium 500k, large 2.2M).\n"
+            "Seed: random seed. Pose error: error of the written camera poses, in pixels.\n\n"
+            "The output folder receives source.laz, target.laz, truth.laz, stations.csv, "
+            "scene.json and the images/ and cameras/ folders of both epochs.")
+
+    def initAlgorithm(self, config=None):
+        self.addParameter(QgsProcessingParameterEnum(
+            self.PRESET, self.tr("Preset"), options=list(self.PRESETS), defaultValue=0))
+        self.addParameter(QgsProcessingParameterNumber(
+            self.SEED, self.tr("Random seed"), type=NUMBER_INTEGER, defaultValue=0))
+        self.addParameter(QgsProcessingParameterNumber(
+            self.POSE_ERROR, self.tr("Camera pose error (pixels)"), type=NUMBER_DOUBLE,
+            defaultValue=2.0, minValue=0.0))
+        self.addParameter(QgsProcessingParameterBoolean(
+            self.OVERWRITE, self.tr("Replace existing outputs"), defaultValue=False))
+        self.addParameter(QgsProcessingParameterFolderDestination(
+            self.OUTPUT, self.tr("Output folder")))
+        for key, label in (("SOURCE", "Epoch 1 point cloud"), ("TARGET", "Epoch 2 point cloud"),
+                           ("TRUTH", "Ground truth"), ("STATIONS_CSV", "Stations (CSV)")):
+            self.addOutput(QgsProcessingOutputFile(key, self.tr(label)))
+        for key, label in (("SOURCE_IMAGES", "Epoch 1 images"), ("SOURCE_CAMERAS", "Epoch 1 cameras"),
+                           ("TARGET_IMAGES", "Epoch 2 images"), ("TARGET_CAMERAS", "Epoch 2 cameras")):
+            self.addOutput(QgsProcessingOutputFolder(key, self.tr(label)))
+
+    def processAlgorithm(self, parameters, context, feedback):
+        out = self.parameterAsString(parameters, self.OUTPUT, context)
+        args = ["simulate", out,
+                "--preset", self.PRESETS[self.parameterAsEnum(parameters, self.PRESET, context)],
+                "--seed", str(self.parameterAsInt(parameters, self.SEED, context)),
+                "--pose-error-px", repr(self.parameterAsDouble(parameters, self.POSE_ERROR, context))]
+        if self.parameterAsBoolean(parameters, self.OVERWRITE, context):
+            args.append("--overwrite")
+        run_dvfgeo(args, feedback)
+        o = Path(out)
+        return {self.OUTPUT: out, "SOURCE": str(o / "source.laz"), "TARGET": str(o / "target.laz"),
+                "TRUTH": str(o / "truth.laz"), "STATIONS_CSV": str(o / "stations.csv"),
+                "SOURCE_IMAGES": str(o / "images" / "source"),
+                "SOURCE_CAMERAS": str(o / "cameras" / "source"),
+                "TARGET_IMAGES": str(o / "images" / "target"),
+                "TARGET_CAMERAS": str(o / "cameras" / "target")}
+
+
+ALGORITHMS = (EstimateAlgorithm, CompareAlgorithm, PdalPipelineAlgorithm, SimulateAlgorithm)

@@ -1,0 +1,341 @@
+<!DOCTYPE qgis PUBLIC 'http://mrcc.com/qgis.dtd' 'SYSTEM'>
+<!-- dvf-geo: displacement arrows coloured by displacement magnitude (m), fixed classes. -->
+<qgis version="3.28.0-Firenze" styleCategories="Symbology">
+  <renderer-v2 type="graduatedSymbol" attr="magnitude" graduatedMethod="GraduatedColor" symbollevels="0" enableorderby="0" forceraster="0" referencescale="-1">
+    <ranges>
+      <range lower="0.000000" upper="0.020000" symbol="0" label="0 - 0.02 m" render="true"/>
+      <range lower="0.020000" upper="0.050000" symbol="1" label="0.02 - 0.05 m" render="true"/>
+      <range lower="0.050000" upper="0.100000" symbol="2" label="0.05 - 0.1 m" render="true"/>
+      <range lower="0.100000" upper="0.200000" symbol="3" label="0.1 - 0.2 m" render="true"/>
+      <range lower="0.200000" upper="0.500000" symbol="4" label="0.2 - 0.5 m" render="true"/>
+      <range lower="0.500000" upper="1.000000" symbol="5" label="0.5 - 1 m" render="true"/>
+      <range lower="1.000000" upper="2.000000" symbol="6" label="1 - 2 m" render="true"/>
+      <range lower="2.000000" upper="5.000000" symbol="7" label="2 - 5 m" render="true"/>
+      <range lower="5.000000" upper="1000.000000" symbol="8" label="&gt; 5 m" render="true"/>
+    </ranges>
+    <symbols>
+      <symbol type="line" name="0" alpha="1" clip_to_extent="1" force_rhr="0">
+        <layer class="ArrowLine" enabled="1" locked="0" pass="0">
+          <Option type="Map">
+            <Option type="QString" name="arrow_start_width" value="0.4"/>
+            <Option type="QString" name="arrow_start_width_unit" value="MM"/>
+            <Option type="QString" name="arrow_type" value="0"/>
+            <Option type="QString" name="arrow_width" value="0.4"/>
+            <Option type="QString" name="arrow_width_unit" value="MM"/>
+            <Option type="QString" name="head_length" value="1.8"/>
+            <Option type="QString" name="head_length_unit" value="MM"/>
+            <Option type="QString" name="head_thickness" value="1.2"/>
+            <Option type="QString" name="head_thickness_unit" value="MM"/>
+            <Option type="QString" name="head_type" value="0"/>
+            <Option type="QString" name="is_curved" value="0"/>
+            <Option type="QString" name="is_repeated" value="0"/>
+            <Option type="QString" name="offset" value="0"/>
+            <Option type="QString" name="offset_unit" value="MM"/>
+            <Option type="QString" name="ring_filter" value="0"/>
+          </Option>
+          <symbol type="fill" name="@0@0" alpha="1" clip_to_extent="1" force_rhr="0">
+            <layer class="SimpleFill" enabled="1" locked="0" pass="0">
+              <Option type="Map">
+                <Option type="QString" name="color" value="189,189,189,255"/>
+                <Option type="QString" name="outline_style" value="no"/>
+                <Option type="QString" name="style" value="solid"/>
+              </Option>
+            </layer>
+          </symbol>
+        </layer>
+      </symbol>
+      <symbol type="line" name="1" alpha="1" clip_to_extent="1" force_rhr="0">
+        <layer class="ArrowLine" enabled="1" locked="0" pass="0">
+          <Option type="Map">
+            <Option type="QString" name="arrow_start_width" value="0.4"/>
+            <Option type="QString" name="arrow_start_width_unit" value="MM"/>
+            <Option type="QString" name="arrow_type" value="0"/>
+            <Option type="QString" name="arrow_width" value="0.4"/>
+            <Option type="QString" name="arrow_width_unit" value="MM"/>
+            <Option type="QString" name="head_length" value="1.8"/>
+            <Option type="QString" name="head_length_unit" value="MM"/>
+            <Option type="QString" name="head_thickness" value="1.2"/>
+            <Option type="QString" name="head_thickness_unit" value="MM"/>
+            <Option type="QString" name="head_type" value="0"/>
+            <Option type="QString" name="is_curved" value="0"/>
+            <Option type="QString" name="is_repeated" value="0"/>
+            <Option type="QString" name="offset" value="0"/>
+            <Option type="QString" name="offset_unit" value="MM"/>
+            <Option type="QString" name="ring_filter" value="0"/>
+          </Option>
+          <symbol type="fill" name="@1@0" alpha="1" clip_to_extent="1" force_rhr="0">
+            <layer class="SimpleFill" enabled="1" locked="0" pass="0">
+              <Option type="Map">
+                <Option type="QString" name="color" value="43,131,186,255"/>
+                <Option type="QString" name="outline_style" value="no"/>
+                <Option type="QString" name="style" value="solid"/>
+              </Option>
+            </layer>
+          </symbol>
+        </layer>
+      </symbol>
+      <symbol type="line" name="2" alpha="1" clip_to_extent="1" force_rhr="0">
+        <layer class="ArrowLine" enabled="1" locked="0" pass="0">
+          <Option type="Map">
+            <Option type="QString" name="arrow_start_width" value="0.4"/>
+            <Option type="QString" name="arrow_start_width_unit" value="MM"/>
+            <Option type="QString" name="arrow_type" value="0"/>
+            <Option type="QString" name="arrow_width" value="0.4"/>
+            <Option type="QString" name="arrow_width_unit" value="MM"/>
+            <Option type="QString" name="head_length" value="1.8"/>
+            <Option type="QString" name="head_length_unit" value="MM"/>
+            <Option type="QString" name="head_thickness" value="1.2"/>
+            <Option type="QString" name="head_thickness_unit" value="MM"/>
+            <Option type="QString" name="head_type" value="0"/>
+            <Option type="QString" name="is_curved" value="0"/>
+            <Option type="QString" name="is_repeated" value="0"/>
+            <Option type="QString" name="offset" value="0"/>
+            <Option type="QString" name="offset_unit" value="MM"/>
+            <Option type="QString" name="ring_filter" value="0"/>
+          </Option>
+          <symbol type="fill" name="@2@0" alpha="1" clip_to_extent="1" force_rhr="0">
+            <layer class="SimpleFill" enabled="1" locked="0" pass="0">
+              <Option type="Map">
+                <Option type="QString" name="color" value="100,171,176,255"/>
+                <Option type="QString" name="outline_style" value="no"/>
+                <Option type="QString" name="style" value="solid"/>
+              </Option>
+            </layer>
+          </symbol>
+        </layer>
+      </symbol>
+      <symbol type="line" name="3" alpha="1" clip_to_extent="1" force_rhr="0">
+        <layer class="ArrowLine" enabled="1" locked="0" pass="0">
+          <Option type="Map">
+            <Option type="QString" name="arrow_start_width" value="0.4"/>
+            <Option type="QString" name="arrow_start_width_unit" value="MM"/>
+            <Option type="QString" name="arrow_type" value="0"/>
+            <Option type="QString" name="arrow_width" value="0.4"/>
+            <Option type="QString" name="arrow_width_unit" value="MM"/>
+            <Option type="QString" name="head_length" value="1.8"/>
+            <Option type="QString" name="head_length_unit" value="MM"/>
+            <Option type="QString" name="head_thickness" value="1.2"/>
+            <Option type="QString" name="head_thickness_unit" value="MM"/>
+            <Option type="QString" name="head_type" value="0"/>
+            <Option type="QString" name="is_curved" value="0"/>
+            <Option type="QString" name="is_repeated" value="0"/>
+            <Option type="QString" name="offset" value="0"/>
+            <Option type="QString" name="offset_unit" value="MM"/>
+            <Option type="QString" name="ring_filter" value="0"/>
+          </Option>
+          <symbol type="fill" name="@3@0" alpha="1" clip_to_extent="1" force_rhr="0">
+            <layer class="SimpleFill" enabled="1" locked="0" pass="0">
+              <Option type="Map">
+                <Option type="QString" name="color" value="157,211,167,255"/>
+                <Option type="QString" name="outline_style" value="no"/>
+                <Option type="QString" name="style" value="solid"/>
+              </Option>
+            </layer>
+          </symbol>
+        </layer>
+      </symbol>
+      <symbol type="line" name="4" alpha="1" clip_to_extent="1" force_rhr="0">
+        <layer class="ArrowLine" enabled="1" locked="0" pass="0">
+          <Option type="Map">
+            <Option type="QString" name="arrow_start_width" value="0.4"/>
+            <Option type="QString" name="arrow_start_width_unit" value="MM"/>
+            <Option type="QString" name="arrow_type" value="0"/>
+            <Option type="QString" name="arrow_width" value="0.4"/>
+            <Option type="QString" name="arrow_width_unit" value="MM"/>
+            <Option type="QString" name="head_length" value="1.8"/>
+            <Option type="QString" name="head_length_unit" value="MM"/>
+            <Option type="QString" name="head_thickness" value="1.2"/>
+            <Option type="QString" name="head_thickness_unit" value="MM"/>
+            <Option type="QString" name="head_type" value="0"/>
+            <Option type="QString" name="is_curved" value="0"/>
+            <Option type="QString" name="is_repeated" value="0"/>
+            <Option type="QString" name="offset" value="0"/>
+            <Option type="QString" name="offset_unit" value="MM"/>
+            <Option type="QString" name="ring_filter" value="0"/>
+          </Option>
+          <symbol type="fill" name="@4@0" alpha="1" clip_to_extent="1" force_rhr="0">
+            <layer class="SimpleFill" enabled="1" locked="0" pass="0">
+              <Option type="Map">
+                <Option type="QString" name="color" value="199,233,173,255"/>
+                <Option type="QString" name="outline_style" value="no"/>
+                <Option type="QString" name="style" value="solid"/>
+              </Option>
+            </layer>
+          </symbol>
+        </layer>
+      </symbol>
+      <symbol type="line" name="5" alpha="1" clip_to_extent="1" force_rhr="0">
+        <layer class="ArrowLine" enabled="1" locked="0" pass="0">
+          <Option type="Map">
+            <Option type="QString" name="arrow_start_width" value="0.4"/>
+            <Option type="QString" name="arrow_start_width_unit" value="MM"/>
+            <Option type="QString" name="arrow_type" value="0"/>
+            <Option type="QString" name="arrow_width" value="0.4"/>
+            <Option type="QString" name="arrow_width_unit" value="MM"/>
+            <Option type="QString" name="head_length" value="1.8"/>
+            <Option type="QString" name="head_length_unit" value="MM"/>
+            <Option type="QString" name="head_thickness" value="1.2"/>
+            <Option type="QString" name="head_thickness_unit" value="MM"/>
+            <Option type="QString" name="head_type" value="0"/>
+            <Option type="QString" name="is_curved" value="0"/>
+            <Option type="QString" name="is_repeated" value="0"/>
+            <Option type="QString" name="offset" value="0"/>
+            <Option type="QString" name="offset_unit" value="MM"/>
+            <Option type="QString" name="ring_filter" value="0"/>
+          </Option>
+          <symbol type="fill" name="@5@0" alpha="1" clip_to_extent="1" force_rhr="0">
+            <layer class="SimpleFill" enabled="1" locked="0" pass="0">
+              <Option type="Map">
+                <Option type="QString" name="color" value="254,228,161,255"/>
+                <Option type="QString" name="outline_style" value="no"/>
+                <Option type="QString" name="style" value="solid"/>
+              </Option>
+            </layer>
+          </symbol>
+        </layer>
+      </symbol>
+      <symbol type="line" name="6" alpha="1" clip_to_extent="1" force_rhr="0">
+        <layer class="ArrowLine" enabled="1" locked="0" pass="0">
+          <Option type="Map">
+            <Option type="QString" name="arrow_start_width" value="0.4"/>
+            <Option type="QString" name="arrow_start_width_unit" value="MM"/>
+            <Option type="QString" name="arrow_type" value="0"/>
+            <Option type="QString" name="arrow_width" value="0.4"/>
+            <Option type="QString" name="arrow_width_unit" value="MM"/>
+            <Option type="QString" name="head_length" value="1.8"/>
+            <Option type="QString" name="head_length_unit" value="MM"/>
+            <Option type="QString" name="head_thickness" value="1.2"/>
+            <Option type="QString" name="head_thickness_unit" value="MM"/>
+            <Option type="QString" name="head_type" value="0"/>
+            <Option type="QString" name="is_curved" value="0"/>
+            <Option type="QString" name="is_repeated" value="0"/>
+            <Option type="QString" name="offset" value="0"/>
+            <Option type="QString" name="offset_unit" value="MM"/>
+            <Option type="QString" name="ring_filter" value="0"/>
+          </Option>
+          <symbol type="fill" name="@6@0" alpha="1" clip_to_extent="1" force_rhr="0">
+            <layer class="SimpleFill" enabled="1" locked="0" pass="0">
+              <Option type="Map">
+                <Option type="QString" name="color" value="253,174,97,255"/>
+                <Option type="QString" name="outline_style" value="no"/>
+                <Option type="QString" name="style" value="solid"/>
+              </Option>
+            </layer>
+          </symbol>
+        </layer>
+      </symbol>
+      <symbol type="line" name="7" alpha="1" clip_to_extent="1" force_rhr="0">
+        <layer class="ArrowLine" enabled="1" locked="0" pass="0">
+          <Option type="Map">
+            <Option type="QString" name="arrow_start_width" value="0.4"/>
+            <Option type="QString" name="arrow_start_width_unit" value="MM"/>
+            <Option type="QString" name="arrow_type" value="0"/>
+            <Option type="QString" name="arrow_width" value="0.4"/>
+            <Option type="QString" name="arrow_width_unit" value="MM"/>
+            <Option type="QString" name="head_length" value="1.8"/>
+            <Option type="QString" name="head_length_unit" value="MM"/>
+            <Option type="QString" name="head_thickness" value="1.2"/>
+            <Option type="QString" name="head_thickness_unit" value="MM"/>
+            <Option type="QString" name="head_type" value="0"/>
+            <Option type="QString" name="is_curved" value="0"/>
+            <Option type="QString" name="is_repeated" value="0"/>
+            <Option type="QString" name="offset" value="0"/>
+            <Option type="QString" name="offset_unit" value="MM"/>
+            <Option type="QString" name="ring_filter" value="0"/>
+          </Option>
+          <symbol type="fill" name="@7@0" alpha="1" clip_to_extent="1" force_rhr="0">
+            <layer class="SimpleFill" enabled="1" locked="0" pass="0">
+              <Option type="Map">
+                <Option type="QString" name="color" value="240,124,74,255"/>
+                <Option type="QString" name="outline_style" value="no"/>
+                <Option type="QString" name="style" value="solid"/>
+              </Option>
+            </layer>
+          </symbol>
+        </layer>
+      </symbol>
+      <symbol type="line" name="8" alpha="1" clip_to_extent="1" force_rhr="0">
+        <layer class="ArrowLine" enabled="1" locked="0" pass="0">
+          <Option type="Map">
+            <Option type="QString" name="arrow_start_width" value="0.4"/>
+            <Option type="QString" name="arrow_start_width_unit" value="MM"/>
+            <Option type="QString" name="arrow_type" value="0"/>
+            <Option type="QString" name="arrow_width" value="0.4"/>
+            <Option type="QString" name="arrow_width_unit" value="MM"/>
+            <Option type="QString" name="head_length" value="1.8"/>
+            <Option type="QString" name="head_length_unit" value="MM"/>
+            <Option type="QString" name="head_thickness" value="1.2"/>
+            <Option type="QString" name="head_thickness_unit" value="MM"/>
+            <Option type="QString" name="head_type" value="0"/>
+            <Option type="QString" name="is_curved" value="0"/>
+            <Option type="QString" name="is_repeated" value="0"/>
+            <Option type="QString" name="offset" value="0"/>
+            <Option type="QString" name="offset_unit" value="MM"/>
+            <Option type="QString" name="ring_filter" value="0"/>
+          </Option>
+          <symbol type="fill" name="@8@0" alpha="1" clip_to_extent="1" force_rhr="0">
+            <layer class="SimpleFill" enabled="1" locked="0" pass="0">
+              <Option type="Map">
+                <Option type="QString" name="color" value="215,25,28,255"/>
+                <Option type="QString" name="outline_style" value="no"/>
+                <Option type="QString" name="style" value="solid"/>
+              </Option>
+            </layer>
+          </symbol>
+        </layer>
+      </symbol>
+    </symbols>
+    <source-symbol>
+      <symbol type="line" name="0" alpha="1" clip_to_extent="1" force_rhr="0">
+        <layer class="ArrowLine" enabled="1" locked="0" pass="0">
+          <Option type="Map">
+            <Option type="QString" name="arrow_start_width" value="0.4"/>
+            <Option type="QString" name="arrow_start_width_unit" value="MM"/>
+            <Option type="QString" name="arrow_type" value="0"/>
+            <Option type="QString" name="arrow_width" value="0.4"/>
+            <Option type="QString" name="arrow_width_unit" value="MM"/>
+            <Option type="QString" name="head_length" value="1.8"/>
+            <Option type="QString" name="head_length_unit" value="MM"/>
+            <Option type="QString" name="head_thickness" value="1.2"/>
+            <Option type="QString" name="head_thickness_unit" value="MM"/>
+            <Option type="QString" name="head_type" value="0"/>
+            <Option type="QString" name="is_curved" value="0"/>
+            <Option type="QString" name="is_repeated" value="0"/>
+            <Option type="QString" name="offset" value="0"/>
+            <Option type="QString" name="offset_unit" value="MM"/>
+            <Option type="QString" name="ring_filter" value="0"/>
+          </Option>
+          <symbol type="fill" name="@0@0" alpha="1" clip_to_extent="1" force_rhr="0">
+            <layer class="SimpleFill" enabled="1" locked="0" pass="0">
+              <Option type="Map">
+                <Option type="QString" name="color" value="215,25,28,255"/>
+                <Option type="QString" name="outline_style" value="no"/>
+                <Option type="QString" name="style" value="solid"/>
+              </Option>
+            </layer>
+          </symbol>
+        </layer>
+      </symbol>
+    </source-symbol>
+    <colorramp type="gradient" name="[source]">
+      <Option type="Map">
+        <Option type="QString" name="color1" value="43,131,186,255"/>
+        <Option type="QString" name="color2" value="215,25,28,255"/>
+        <Option type="QString" name="discrete" value="0"/>
+        <Option type="QString" name="rampType" value="gradient"/>
+        <Option type="QString" name="stops" value="0.25;171,221,164,255:0.5;255,255,191,255:0.75;253,174,97,255"/>
+      </Option>
+    </colorramp>
+    <classificationMethod id="Pretty">
+      <symmetricMode enabled="0" symmetrypoint="0" astride="0"/>
+      <labelFormat format="%1 - %2 m" labelprecision="2" trimtrailingzero="1"/>
+      <extraInformation/>
+    </classificationMethod>
+    <rotation/>
+    <sizescale/>
+  </renderer-v2>
+  <blendMode>0</blendMode>
+  <featureBlendMode>0</featureBlendMode>
+  <layerOpacity>1</layerOpacity>
+  <layerGeometryType>1</layerGeometryType>
+</qgis>
