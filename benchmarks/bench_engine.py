@@ -81,8 +81,8 @@ def _child(queue, scene: Path, out: Path, method: str, toml: str, images: bool) 
 
 def measure(scene: Path, out: Path, method: str, toml: str, images: bool = False):
     """Run one variant in a child process; return (timings, wall s, peak RSS MB)."""
-    q = mp.get_context("fork").Queue()
-    p = mp.get_context("fork").Process(target=_child,
+    q = mp.get_context("spawn").Queue()
+    p = mp.get_context("spawn").Process(target=_child,
                                        args=(q, scene, out, method, toml, images))
     p.start()
     result = q.get()
