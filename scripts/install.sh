@@ -14,16 +14,7 @@ PYCUT="pycut-pursuit==0.1.3"
 log() { echo "[install] $*" >&2; }
 
 # 1. Debian packages (only the missing ones; needs root or sudo).
-missing=()
-for p in "${APT_PACKAGES[@]}"; do
-  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
-done
-if [ ${#missing[@]} -gt 0 ]; then
-  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
-  log "apt-get install ${missing[*]}"
-  $SUDO apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}" >/dev/null
-fi
+bash "$ROOT/scripts/apt-install.sh" "${APT_PACKAGES[@]}"
 
 # 2. The virtual environment (Python 3.11).
 PY=${PYTHON:-}

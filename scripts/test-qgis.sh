@@ -6,17 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 log() { echo "[test-qgis] $*" >&2; }
 
-APT_PACKAGES=(qgis python3-qgis python3-pytest)
-missing=()
-for p in "${APT_PACKAGES[@]}"; do
-  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
-done
-if [ ${#missing[@]} -gt 0 ]; then
-  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
-  log "apt-get install ${missing[*]}"
-  $SUDO apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}" >/dev/null
-fi
+bash scripts/apt-install.sh qgis python3-qgis python3-pytest
 
 bash scripts/install.sh
 bash scripts/build-plugin.sh
