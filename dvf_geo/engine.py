@@ -150,7 +150,6 @@ class _Matches:
         self.tgt = np.r_[matches.tgt, lifted.tgt]
         self.p = np.vstack([src.ds.xyz[matches.src], lifted.p])
         self.q = np.vstack([tgt.ds.xyz[matches.tgt], lifted.q])
-        self.is2d = np.r_[np.zeros(len(matches), bool), np.ones(len(lifted), bool)]
         self.lifted = lifted
 
 
