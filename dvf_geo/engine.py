@@ -60,13 +60,6 @@ class _Epoch:
     kp: np.ndarray
     feat: np.ndarray
 
-    @property
-    def tree(self) -> cKDTree:
-        """KD-tree of the voxels (built on first use)."""
-        if not hasattr(self, "_tree"):
-            self._tree = cKDTree(self.ds.xyz)
-        return self._tree
-
 
 def _prepare(xyz: np.ndarray, grey, voxel: float, origin: np.ndarray, cfg: RunConfig,
              descriptor) -> _Epoch:
