@@ -49,6 +49,25 @@ def max_displacement_option(f):
                         "the configuration file's).")(f)
 
 
+class _Workers(click.ParamType):
+    """A number of workers (>= 1) or ``auto`` (one per core)."""
+
+    name = "N|auto"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, int):
+            return value
+        if str(value).lower() == "auto":
+            return os.cpu_count() or 1
+        try:
+            n = int(value)
+        except ValueError:
+            self.fail(f"{value!r} is not a whole number or 'auto'", param, ctx)
+        if n < 1:
+            self.fail("needs at least 1 worker", param, ctx)
+        return n
+
+
 # ---------------------------------------------------------------- the group
 
 
@@ -177,21 +196,55 @@ def compare(dvf, stations, out, radius, columns, stations_crs, station_radius, o
               "per uniform tile).")
 @click.option("--config", "config_path", type=click.Path(dir_okay=False),
               help="TOML configuration file (see dvf_geo.config).")
+@click.option("--workers", type=_Workers(), default=None,
+              help="Run the tile pairs on a local Dask cluster of N worker processes "
+              "('auto': one per core). Default: in this process.")
+@click.option("--scheduler", metavar="ADDRESS",
+              help="Run the tile pairs on an existing Dask cluster (e.g. tcp://host:8786); "
+              "its workers need dvf-geo, the inputs and OUT on shared storage.")
+@click.option("--worker-memory", default="auto", show_default=True, metavar="SIZE",
+              help="Memory limit of each local worker (e.g. 4GB; auto: RAM / workers).")
 @max_displacement_option
 @overwrite_option
 @progress_options
 def run(source, target, out, mode, source_images, source_cameras, target_images,
-        target_cameras, method, config_path, max_displacement, overwrite, progress, quiet):
-    """Estimate the displacement field from SOURCE to TARGET."""
+        target_cameras, method, config_path, workers, scheduler, worker_memory,
+        max_displacement, overwrite, progress, quiet):
+    """Estimate the displacement field from SOURCE to TARGET.
+
+    Tile pairs are independent: an interrupted run started again with the same inputs and
+    OUT resumes without recomputing finished tiles.
+    """
     from .config import load_config
     from .run import run as _run
 
+    if workers is not None and scheduler is not None:
+        raise click.UsageError("give --workers or --scheduler, not both")
     cfg = load_config(config_path, max_displacement=max_displacement, mode=mode)
     info = _run(source, target, out, cfg, method, overwrite, progress, progress.log,
-                source_images, source_cameras, target_images, target_cameras)
+                source_images, source_cameras, target_images, target_cameras, workers,
+                scheduler, worker_memory)
     if not quiet:
         click.echo(json.dumps({k: info[k] for k in ("method", "mode", "counts", "coverage")}
                               | {"total_s": info["timings_s"]["total"]}))
+
+
+@main.command()
+@click.argument("source", type=click.Path(dir_okay=False))
+@click.argument("out", type=click.Path(dir_okay=False))
+@overwrite_option
+@progress_options
+def prepare(source, out, overwrite, progress, quiet):
+    """Convert a LAS/LAZ/PLY epoch to COPC (OUT.copc.laz) for bounded reads per tile.
+
+    The conversion holds the epoch in memory once (about 200 bytes per point); for epochs
+    beyond this machine's memory use PDAL's tile pipeline (pdal_pipelines/tile.json).
+    """
+    from .io.copc import prepare_copc
+
+    info = prepare_copc(source, out, overwrite, progress)
+    if not quiet:
+        click.echo(json.dumps(info))
 
 
 @main.command()

@@ -175,11 +175,94 @@ def write_layers(path: str | os.PathLike, layers: dict, geometry_types: dict[str
     return path
 
 
-def _frame(geometry, columns: dict[str, np.ndarray], index: np.ndarray, crs):
+def _frame(geometry, columns: dict[str, np.ndarray], crs):
     import geopandas as gpd
 
-    return gpd.GeoDataFrame({k: v[index] for k, v in columns.items()}, geometry=geometry,
-                            crs=crs)
+    return gpd.GeoDataFrame(columns, geometry=geometry, crs=crs)
+
+
+class FieldLayers:
+    """Builds the GeoPackage of a displacement field from one or more parts (tiles).
+
+    Each part is thinned on its own (see :meth:`add`); :meth:`write` writes what was kept.
+    Layers, both in ``crs`` and with the attributes ``dx``, ``dy``, ``dz``, ``magnitude``,
+    ``azimuth``, ``elevation_angle`` (see :func:`vector_attributes`), ``level`` and the
+    extra columns:
+
+    - ``displacements``: POINTZ at the source points with an estimate (level > 0);
+    - ``arrows``: LINESTRINGZ from p to p + d, one per cell of a horizontal grid: the
+      estimated point nearest the cell centre with its own vector (not a cell mean, so
+      arrows never blur motion boundaries).
+    """
+
+    def __init__(self, crs) -> None:
+        self.crs = crs
+        self.points: list[tuple[np.ndarray, dict]] = []
+        self.arrows: list[tuple[np.ndarray, np.ndarray, dict]] = []
+        self.estimated = 0
+        self.voxels: list[float] = []
+        self.spacings: list[float] = []
+
+    def add(self, xyz: np.ndarray, displacement: np.ndarray, level: np.ndarray,
+            extra: dict[str, np.ndarray] | None = None, max_points: int | None = None,
+            arrow_spacing: float | None = None, arrows: int = DEFAULT_ARROWS) -> None:
+        """Add a part of the field, thinned to at most ``max_points`` points (one per voxel
+        of a grid sized to give close to that) and to ``arrows`` arrows (or one per cell of
+        ``arrow_spacing`` metres)."""
+        if (max_points is not None and max_points < 1) or \
+                (arrow_spacing is not None and not arrow_spacing > 0):
+            raise ValueError("max_points must be >= 1 and arrow_spacing > 0")
+        dims = dvf_dimensions(displacement, level)
+        sel = np.flatnonzero(dims["DVFLevel"] > 0)
+        d = np.column_stack([dims[f"Displacement{c}"][sel] for c in "XYZ"]).reshape(-1, 3)
+        xyz = xyz[sel]
+        columns = {**vector_attributes(d), "level": dims["DVFLevel"][sel]}
+        for name, values in (extra or {}).items():
+            if name in columns:
+                raise ValueError(f"extra column {name!r} clashes with a standard attribute")
+            columns[name] = np.asarray(values)[sel]
+        self.estimated += len(sel)
+        points = np.arange(len(sel))
+        if max_points is not None and len(sel) > max_points:
+            voxel = grid_size_for(xyz, max_points)
+            points = grid_pick(xyz, voxel)
+            self.voxels.append(voxel)
+        pick = np.arange(len(sel))
+        if arrow_spacing is None and len(sel) > arrows:
+            arrow_spacing = _round_sig(grid_size_for(xyz[:, :2], max(arrows, 1)))
+        if arrow_spacing is not None:
+            pick = grid_pick(xyz[:, :2], float(arrow_spacing))
+            self.spacings.append(float(arrow_spacing))
+        self.points.append((xyz[points], {k: v[points] for k, v in columns.items()}))
+        self.arrows.append((xyz[pick], d[pick], {k: v[pick] for k, v in columns.items()}))
+
+    def write(self, path: str | os.PathLike, styles: bool = True) -> dict:
+        """Write the layers (atomically); return what was written: ``path``, ``points``,
+        ``estimated_points``, ``voxel_size_m`` and ``arrow_spacing_m`` (None: not thinned;
+        the median over parts), ``arrows``, ``styles``."""
+        import shapely
+
+        def joined(parts, k):
+            return np.concatenate([p[k] for p in parts]) if parts else np.zeros((0, 3))
+
+        def columns(parts):
+            if not parts:
+                return {}
+            return {k: np.concatenate([p[-1][k] for p in parts]) for k in parts[0][-1]}
+
+        pxyz, axyz, ad = joined(self.points, 0), joined(self.arrows, 0), joined(self.arrows, 1)
+        lines = np.stack([axyz, axyz + ad], axis=1)
+        layers = {"displacements": _frame(shapely.points(pxyz) if len(pxyz) else [],
+                                          columns(self.points), self.crs),
+                  "arrows": _frame(shapely.linestrings(lines) if len(lines) else [],
+                                   columns(self.arrows), self.crs)}
+        qml = _default_styles(layers) if styles else {}
+        write_layers(path, layers, LAYER_TYPES, qml)
+        return {"path": str(path), "points": len(pxyz), "estimated_points": self.estimated,
+                "voxel_size_m": float(np.median(self.voxels)) if self.voxels else None,
+                "arrows": len(axyz),
+                "arrow_spacing_m": float(np.median(self.spacings)) if self.spacings else None,
+                "styles": sorted(qml)}
 
 
 def write_gpkg(path: str | os.PathLike, cloud: PointCloud, displacement: np.ndarray,
@@ -188,14 +271,7 @@ def write_gpkg(path: str | os.PathLike, cloud: PointCloud, displacement: np.ndar
                styles: bool = True) -> dict:
     """Write a displacement field as a GeoPackage (atomically) for GIS use.
 
-    Layers, both in the cloud's CRS and with the attributes ``dx``, ``dy``, ``dz``,
-    ``magnitude``, ``azimuth``, ``elevation_angle`` (see :func:`vector_attributes`), ``level``
-    and the ``extra`` columns:
-
-    - ``displacements``: POINTZ at the source points with an estimate (level > 0);
-    - ``arrows``: LINESTRINGZ from p to p + d, one per cell of a horizontal grid of
-      ``arrow_spacing`` metres: the estimated point nearest the cell centre with its own
-      vector (not a cell mean, so arrows never blur motion boundaries).
+    See :class:`FieldLayers` for the layers.
 
     Parameters
     ----------
@@ -221,42 +297,8 @@ def write_gpkg(path: str | os.PathLike, cloud: PointCloud, displacement: np.ndar
     Returns
     -------
     dict
-        What was written: ``path``, ``points`` (in the layer), ``estimated_points``,
-        ``voxel_size_m`` (None: not thinned), ``arrows``, ``arrow_spacing_m`` (None: one
-        arrow per estimate), ``styles``.
+        See :meth:`FieldLayers.write`.
     """
-    import shapely
-
-    if (max_points is not None and max_points < 1) or \
-            (arrow_spacing is not None and not arrow_spacing > 0):
-        raise ValueError("max_points must be >= 1 and arrow_spacing > 0")
-    dims = dvf_dimensions(displacement, level)
-    sel = np.flatnonzero(dims["DVFLevel"] > 0)
-    d = np.column_stack([dims[f"Displacement{c}"][sel] for c in "XYZ"]).reshape(-1, 3)
-    xyz = cloud.xyz[sel]
-    columns = {**vector_attributes(d), "level": dims["DVFLevel"][sel]}
-    for name, values in (extra or {}).items():
-        if name in columns:
-            raise ValueError(f"extra column {name!r} clashes with a standard attribute")
-        columns[name] = np.asarray(values)[sel]
-
-    points, voxel = np.arange(len(sel)), None
-    if max_points is not None and len(sel) > max_points:
-        voxel = grid_size_for(xyz, max_points)
-        points = grid_pick(xyz, voxel)
-    arrows = np.arange(len(sel))
-    if arrow_spacing is None and len(sel) > DEFAULT_ARROWS:
-        arrow_spacing = _round_sig(grid_size_for(xyz[:, :2], DEFAULT_ARROWS))
-    if arrow_spacing is not None:
-        arrows = grid_pick(xyz[:, :2], float(arrow_spacing))
-
-    lines = np.stack([xyz[arrows], xyz[arrows] + d[arrows]], axis=1)
-    layers = {"displacements": _frame(shapely.points(xyz[points]), columns, points, cloud.crs),
-              "arrows": _frame(shapely.linestrings(lines) if len(lines) else [], columns,
-                               arrows, cloud.crs)}
-    qml = _default_styles(layers) if styles else {}
-    write_layers(path, layers, LAYER_TYPES, qml)
-    return {"path": str(path), "points": len(points), "estimated_points": len(sel),
-            "voxel_size_m": voxel, "arrows": len(arrows),
-            "arrow_spacing_m": None if arrow_spacing is None else float(arrow_spacing),
-            "styles": sorted(qml)}
+    layers = FieldLayers(cloud.crs)
+    layers.add(cloud.xyz, displacement, level, extra, max_points, arrow_spacing)
+    return layers.write(path, styles)

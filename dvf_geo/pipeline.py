@@ -1,14 +1,20 @@
-"""Tile pairs as independent, resumable tasks: plan, estimate each tile, merge.
+"""Tile pairs as independent, resumable tasks: plan from point counts, estimate, record.
 
-Each finished tile is stored atomically in ``OUT/.tiles/tile_NNNN.npz`` and marked done in
-``OUT/.tiles/manifest.json``; a rerun with the same inputs and configuration skips the
-finished tiles. Every source point is estimated in exactly one tile (its core).
+The plan comes from both epochs' point counts on a grid (one streaming pass over each
+file), never from loading an epoch. Each task reads its tile's context (core plus margin)
+from both files itself, estimates it, and stores its result atomically as
+``OUT/.tiles/tile_NNNN-<fingerprint>.npz``; the driver records each tile's status in
+``OUT/.tiles/manifest.json``. A result file whose name carries the run's fingerprint is
+finished by construction, so a rerun (even after the driver was killed) skips it.
+Every source point is estimated in exactly one tile (its core).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -17,17 +23,64 @@ from .atomic import atomic_path
 from .config import RunConfig
 from .engine import Imagery, estimate_tile
 from .io import PointCloud
-from .progress import silent
-from .runinfo import Timer, write_json
-from .tiling import Tile, plan_tiles
+from .io.stream import EpochFile
+from .runinfo import Timer
+from .tiling import CountGrid, Tile, plan_from_counts
 
-#: The per-point results merged from the tiles.
-FIELDS = ("displacement", "level", "patch", "madd", "residual", "inliers", "image", "tile")
+#: The per-point results of a tile.
+FIELDS = ("displacement", "level", "patch", "madd", "residual", "inliers", "image")
 MIN_TILE_POINTS = 50
 
 
-def _fingerprint(src: PointCloud, tgt: PointCloud, cfg: RunConfig,
-                 imagery: Imagery | None, mode: str) -> str:
+@dataclass(frozen=True)
+class ImageFolders:
+    """Where both epochs' images and COLMAP models are (workers load them themselves)."""
+
+    source_images: str
+    source_cameras: str
+    target_images: str
+    target_cameras: str
+
+
+@dataclass(frozen=True)
+class TileTask:
+    """Everything one tile pair needs; picklable, so it runs in any worker process."""
+
+    tile: Tile
+    source: EpochFile
+    target: EpochFile
+    cfg: RunConfig
+    mode: str
+    images: ImageFolders | None
+    work: str
+    fingerprint: str
+    z_range: tuple[float, float]
+
+    @property
+    def result(self) -> Path:
+        """The tile's result file."""
+        return Path(self.work) / f"tile_{self.tile.index:04d}-{self.fingerprint}.npz"
+
+
+def context_bounds(task: TileTask) -> tuple[np.ndarray, np.ndarray]:
+    """3-D box of the tile's context: the core grown by the margin in the plane."""
+    t, m = task.tile, task.cfg.margin
+    lo = np.full(3, task.z_range[0] - 1.0)
+    hi = np.full(3, task.z_range[1] + 1.0)
+    for k, ax in enumerate(t.axes):
+        lo[ax], hi[ax] = t.lo[k] - m, t.hi[k] + m
+    return lo, hi
+
+
+def read_core(task: TileTask) -> tuple[PointCloud, np.ndarray]:
+    """The source context of a tile and the positions of its core points in it."""
+    ctx = task.source.read(context_bounds(task))
+    return ctx, np.flatnonzero(task.tile.core_mask(ctx.xyz))
+
+
+def fingerprint(source: EpochFile, target: EpochFile, cfg: RunConfig, mode: str,
+                imagery: Imagery | None) -> str:
+    """A digest of the inputs (files, their size and time) and the configuration."""
     h = hashlib.sha256(json.dumps(cfg.to_dict(), sort_keys=True, default=str).encode())
     h.update(mode.encode())
     if imagery is not None:
@@ -35,107 +88,104 @@ def _fingerprint(src: PointCloud, tgt: PointCloud, cfg: RunConfig,
             h.update(str(images.folder.resolve()).encode())
             h.update(repr(sorted((p.name, p.qvec.tolist(), p.tvec.tolist())
                                  for p in images.model.images.values())).encode())
-    for c in (src, tgt):
-        h.update(str(c.path).encode())
-        h.update(np.ascontiguousarray(c.xyz[:: max(1, len(c) // 1000)]).tobytes())
-        h.update(str(len(c)).encode())
+    for e in (source, target):
+        st = e.path.stat()
+        h.update(f"{e.path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{e.count}".encode())
     return h.hexdigest()[:16]
 
 
-def _save_npz(path: Path, **arrays) -> None:
-    with atomic_path(path, suffix=".tmp.npz") as tmp:   # numpy keeps a .npz ending as is
-        np.savez(tmp, **arrays)
+def plan(source: EpochFile, target: EpochFile, cfg: RunConfig, mode: str,
+         images: ImageFolders | None, work: Path, fp: str) -> list[TileTask]:
+    """The tile tasks of a run (one counting pass over each epoch)."""
+    lo, hi = np.minimum(source.lo, target.lo), np.maximum(source.hi, target.hi)
+    grid = CountGrid.covering(lo, hi)
+    counts = [e.count_grid(grid.axes, grid.lo, grid.cell, grid.shape) for e in (source, target)]
+    tiles = plan_from_counts(grid, *counts, cfg.tiling.max_points_per_tile)
+    normal = 3 - sum(grid.axes)
+    z = (float(lo[normal]), float(hi[normal]))
+    return [TileTask(t, source, target, cfg, mode, images, str(work), fp, z) for t in tiles]
 
 
-def run_tiles(src: PointCloud, tgt: PointCloud, cfg: RunConfig, work: Path,
-              timer: Timer, progress=silent, log=print, imagery: Imagery | None = None,
-              mode: str = "3d") -> tuple[dict, list[dict]]:
-    """Estimate the displacement of every source point, tile by tile (resumable).
+# ------------------------------------------------------------------ one task
 
-    Parameters
-    ----------
-    src, tgt
-        The epochs.
-    cfg
-        Run configuration.
-    work
-        Folder for the per-tile results and the manifest.
-    timer
-        Collects time per stage (summed over tiles).
-    progress
-        ``progress(stage, fraction)``.
-    log
-        Where warnings about skipped tiles go.
-    imagery, mode
-        Images and matcher, and the matching mode (see :func:`estimate_tile`).
+_IMAGERY: dict = {}     # per process: the loaded images and matcher of a run
 
-    Returns
-    -------
-    (fields, tiles)
-        Merged per-point arrays (see :data:`FIELDS`) and one status record per tile.
+
+def _imagery(task: TileTask) -> Imagery | None:
+    if task.images is None or task.mode == "3d":
+        return None
+    key = (task.images, repr(task.cfg.images))
+    if key not in _IMAGERY:
+        from .matchers import make_matcher
+        from .views import load_image_set
+
+        f, ic = task.images, task.cfg.images
+        _IMAGERY.clear()
+        _IMAGERY[key] = Imagery(load_image_set(f.source_images, f.source_cameras),
+                                load_image_set(f.target_images, f.target_cameras),
+                                make_matcher(ic.matcher, weights=ic.weights,
+                                             max_keypoints=ic.max_keypoints,
+                                             threads=ic.threads))
+    return _IMAGERY[key]
+
+
+def run_task(task: TileTask, progress=None) -> dict:
+    """Estimate one tile pair and store its result (atomically); return its record.
+
+    A result already stored under this run's fingerprint is not recomputed.
     """
-    work.mkdir(parents=True, exist_ok=True)
-    with timer.stage("tiling"):
-        tiles = plan_tiles(src.xyz, tgt.xyz, cfg.tiling.max_points_per_tile)
-    manifest_path = work / "manifest.json"
-    fp = _fingerprint(src, tgt, cfg, imagery, mode)
-    manifest = {"fingerprint": fp, "tiles": {}}
-    if manifest_path.exists():
-        old = json.loads(manifest_path.read_text())
-        if old.get("fingerprint") == fp:
-            manifest = old
-    n = len(src)
-    out = {"displacement": np.full((n, 3), np.nan), "level": np.zeros(n, np.uint8),
-           "patch": np.full(n, -1, np.int64), "madd": np.full(n, np.nan),
-           "residual": np.full(n, np.nan), "inliers": np.full(n, np.nan),
-           "image": np.zeros(n, np.uint8), "tile": np.full(n, -1, np.int32)}
-    records = []
-    for k, tile in enumerate(tiles):
-        base = k / len(tiles)
-        rec = manifest["tiles"].get(str(tile.index), {})
-        path = work / f"tile_{tile.index:04d}.npz"
-        core = np.flatnonzero(tile.core_mask(src.xyz))
-        if rec.get("status") == "done" and path.exists():
-            data = np.load(path)
-            rec = {**rec, "resumed": True}
-        else:
-            data, rec = _one_tile(tile, core, src, tgt, cfg, timer,
-                                  lambda s, f: progress(f"tile {k + 1}/{len(tiles)}: {s}",
-                                                        base + f / len(tiles)), imagery, mode)
-            if rec["status"] == "skipped":
-                log(f"tile {tile.index}: skipped ({rec['reason']})")
-            else:
-                _save_npz(path, **data)
-            manifest["tiles"][str(tile.index)] = rec
-            write_json(manifest_path, manifest)
-        if rec["status"] == "done":
-            idx = data["index"]
-            for f in FIELDS:
-                out[f][idx] = data[f]
-        records.append({**tile.to_dict(), **rec})
-    return out, records
-
-
-def _one_tile(tile: Tile, core: np.ndarray, src: PointCloud, tgt: PointCloud,
-              cfg: RunConfig, timer: Timer, progress, imagery: Imagery | None,
-              mode: str) -> tuple[dict, dict]:
-    s_ctx = np.flatnonzero(tile.context_mask(src.xyz, cfg.margin))
-    t_ctx = np.flatnonzero(tile.context_mask(tgt.xyz, cfg.margin))
-    rec = {"status": "done", "core_points": int(len(core)), "source_context": int(len(s_ctx)),
-           "target_context": int(len(t_ctx))}
+    rec = stored_record(task)
+    if rec is not None:
+        return rec
+    timer = Timer()
+    with timer.stage("read"):
+        src, core = read_core(task)
+        tgt = task.target.read(context_bounds(task))
+    rec = {"status": "done", "core_points": int(len(core)), "source_context": len(src),
+           "target_context": len(tgt), "worker_pid": os.getpid()}
     if len(core) == 0:
-        return {}, {**rec, "status": "skipped", "reason": "no source points in the core"}
-    if min(len(s_ctx), len(t_ctx)) < MIN_TILE_POINTS:
-        return {}, {**rec, "status": "skipped",
-                    "reason": f"too few points (source {len(s_ctx)}, target {len(t_ctx)})"}
-    sg = src.grey[s_ctx] if src.grey is not None else None
-    tg = tgt.grey[t_ctx] if tgt.grey is not None else None
-    est = estimate_tile(src.xyz[s_ctx], tgt.xyz[t_ctx], cfg, sg, tg, timer, progress,
-                        imagery, mode)
-    pos = np.searchsorted(s_ctx, core)          # core points within the context arrays
-    data = {"index": core, "displacement": est.displacement[pos], "level": est.level[pos],
-            "patch": est.patch[pos], "madd": est.madd[pos], "residual": est.residual[pos],
-            "inliers": est.inliers[pos], "image": est.image[pos], "tile": np.full(len(core), tile.index, np.int32)}
-    rec.update({"estimated": int((est.level[pos] > 0).sum()), "resolution": est.resolution,
-                "stats": est.stats})
-    return data, rec
+        rec |= {"status": "skipped", "reason": "no source points in the core"}
+    elif min(len(src), len(tgt)) < MIN_TILE_POINTS:
+        rec |= {"status": "skipped",
+                "reason": f"too few points (source {len(src)}, target {len(tgt)})"}
+    data: dict = {}
+    if rec["status"] == "done":
+        est = estimate_tile(src.xyz, tgt.xyz, task.cfg, src.grey, tgt.grey, timer,
+                            progress or (lambda s, f: None), _imagery(task), task.mode)
+        data = {f: getattr(est, f)[core] for f in FIELDS}
+        rec |= {"estimated": int((est.level[core] > 0).sum()), "resolution": est.resolution,
+                "stats": est.stats}
+    rec["timings_s"] = timer.to_dict()
+    data["checksum"] = np.array(_checksum(src.xyz[core]))
+    with atomic_path(task.result, suffix=".tmp.npz") as tmp:  # numpy keeps .npz as is
+        np.savez(tmp, record=json.dumps(rec, default=float), **data)
+    return rec
+
+
+def stored_record(task: TileTask) -> dict | None:
+    """The record of a tile finished by an earlier (interrupted) run, or None."""
+    if not task.result.exists():
+        return None
+    try:
+        with np.load(task.result) as data:
+            return {**json.loads(str(data["record"])), "resumed": True}
+    except (OSError, ValueError, KeyError):      # unreadable: compute it again
+        task.result.unlink(missing_ok=True)
+        return None
+
+
+def _checksum(xyz: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(xyz).tobytes()).hexdigest()[:16]
+
+
+def load_result(task: TileTask, core_xyz: np.ndarray) -> dict[str, np.ndarray] | None:
+    """A finished tile's per-point results, checked against its core points (None: none)."""
+    if not task.result.exists():
+        return None
+    with np.load(task.result) as data:
+        if "level" not in data.files:
+            return None
+        if str(data["checksum"]) != _checksum(core_xyz):
+            raise RuntimeError(f"{task.result}: the stored result does not belong to the "
+                               "points of its tile (inputs changed during the run?)")
+        return {f: data[f] for f in FIELDS}

@@ -4,18 +4,21 @@ from __future__ import annotations
 
 import os
 import shutil
+import time
 
 import numpy as np
 
 from . import __version__
 from .baselines import c2c_displacements, m3c2_displacements, piecewise_icp_displacements
 from .config import RunConfig
+from .cluster import execute
 from .engine import Imagery
-from .epochs import load_epochs
+from .epochs import load_epochs, open_epochs
 from .errors import InputError
 from .gis import write_gpkg
+from .merge import merge
 from .output import write_dvf
-from .pipeline import run_tiles
+from .pipeline import ImageFolders, fingerprint, plan
 from .progress import silent
 from .resolution import mean_resolution, spatial_coverage
 from .runinfo import Timer, prepare_out_dir, versions, write_json
@@ -23,19 +26,11 @@ from .runinfo import Timer, prepare_out_dir, versions, write_json
 PRODUCTS = ("displacements.laz", "displacements.gpkg", "run.json")
 #: Most points in displacements.gpkg's point layer (more are thinned on a voxel grid).
 GPKG_MAX_POINTS = 200_000
-#: displacements.gpkg's names of the extra dimensions.
-_GPKG_COLUMNS = {"DVFPatch": "patch", "DVFMADD": "madd", "DVFResidual": "residual",
-                 "DVFInliers": "inliers", "DVFImage": "image_anchored", "DVFTile": "tile"}
 METHODS = ("dvf", "c2c", "m3c2", "piecewise-icp")
-_EXTRA_DESCRIPTIONS = {"DVFPatch": "patch id at the chosen level", "DVFMADD": "MADD (m)",
-                       "DVFResidual": "ICP RMS residual (m)",
-                       "DVFInliers": "share of patch fitting target",
-                       "DVFImage": "1: motion anchored by image matches",
-                       "DVFTile": "tile index"}
 _IMAGE_OPTIONS = ("source_images", "source_cameras", "target_images", "target_cameras")
 
 
-def _imagery(images: dict, cfg: RunConfig, src, tgt, log) -> tuple[Imagery | None, str, dict]:
+def _imagery(images: dict, cfg: RunConfig, samples: dict, log) -> tuple[Imagery | None, str, dict]:
     """Load and check both epochs' images; the mode in force and what run.json records."""
     from .camera import image_fov_points_count
     from .matchers import make_matcher
@@ -53,10 +48,9 @@ def _imagery(images: dict, cfg: RunConfig, src, tgt, log) -> tuple[Imagery | Non
         return None, mode, {}
     record: dict = {}
     sets = {}
-    for epoch, cloud in (("source", src), ("target", tgt)):
+    for epoch in ("source", "target"):
         iset = load_image_set(given[f"{epoch}_images"], given[f"{epoch}_cameras"])
-        sample = cloud.xyz[:: max(1, len(cloud) // 20_000)]
-        counts = image_fov_points_count(sample, iset.model)
+        counts = image_fov_points_count(samples[epoch](), iset.model)
         blind = [iset.model.images[i].name for i, c in counts.items() if c == 0]
         if blind:
             log(f"{given[f'{epoch}_cameras']}: {len(blind)} image(s) see no point of the "
@@ -90,13 +84,15 @@ def _baseline(method: str, src: np.ndarray, tgt: np.ndarray, cfg: RunConfig) -> 
 def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.PathLike,
         cfg: RunConfig | None = None, method: str = "dvf", overwrite: bool = False,
         progress=silent, log=print, source_images=None, source_cameras=None,
-        target_images=None, target_cameras=None) -> dict:
+        target_images=None, target_cameras=None, workers: int | None = None,
+        scheduler: str | None = None, worker_memory: str = "auto") -> dict:
     """Estimate the displacement field from ``source`` to ``target`` into ``out``.
 
     Parameters
     ----------
     source, target
-        The two epochs (LAS/LAZ/COPC/PLY).
+        The two epochs (LAS/LAZ/COPC/PLY). COPC files are read tile by tile through their
+        octree; other files are streamed once per tile.
     out
         Output folder (``displacements.laz``, ``displacements.gpkg``, ``run.json``).
     cfg
@@ -111,6 +107,10 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
         Callback for warnings (one line each).
     source_images, source_cameras, target_images, target_cameras
         Folders of each epoch's images and COLMAP text model (modes fusion and 2d).
+    workers, scheduler, worker_memory
+        Run the tiles on a local Dask cluster of ``workers`` processes (each limited to
+        ``worker_memory``) or on the Dask scheduler at ``scheduler``; in this process
+        when both are None.
 
     Returns
     -------
@@ -119,45 +119,99 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
     """
     cfg = cfg or RunConfig()
     prepare_out_dir(out, PRODUCTS, overwrite, create=False)
+    if method != "dvf":
+        return _run_baseline(source, target, out, cfg, method, overwrite, progress)
     timer = Timer()
     progress("read", 0.0)
     with timer.stage("read"):
-        src, tgt = load_epochs(source, target, cfg.max_displacement)
-        imagery, mode, image_record = None, None, {}
-        if method == "dvf":
-            imagery, mode, image_record = _imagery(
-                dict(zip(_IMAGE_OPTIONS, (source_images, source_cameras, target_images,
-                                          target_cameras))), cfg, src, tgt, log)
+        src, tgt = open_epochs(source, target, cfg.max_displacement)
+        folders = dict(zip(_IMAGE_OPTIONS, (source_images, source_cameras, target_images,
+                                            target_cameras)))
+        samples = {"source": lambda: src.sample(20_000), "target": lambda: tgt.sample(20_000)}
+        imagery, mode, image_record = _imagery(folders, cfg, samples, log)
     out = prepare_out_dir(out, PRODUCTS, overwrite)
     work = out / ".tiles"
     if overwrite:
         shutil.rmtree(work, ignore_errors=True)
-    tiles: list[dict] = []
-    extra: dict[str, np.ndarray] = {}
-    if method == "dvf":
-        fields, tiles = run_tiles(src, tgt, cfg, work, timer,
-                                  lambda s, f: progress(s, 0.05 + 0.85 * f), log, imagery, mode)
-        d, level = fields["displacement"], fields["level"]
-        extra = {"DVFPatch": fields["patch"].astype(np.int32),
-                 "DVFMADD": fields["madd"].astype(np.float32),
-                 "DVFResidual": fields["residual"].astype(np.float32),
-                 "DVFInliers": fields["inliers"].astype(np.float32),
-                 "DVFImage": fields["image"].astype(np.uint8),
-                 "DVFTile": fields["tile"].astype(np.int32)}
-    else:
-        progress(method, 0.2)
-        with timer.stage(method):
-            d = _baseline(method, src.xyz, tgt.xyz, cfg)
-        level = np.where(np.isfinite(d).all(axis=1), 1, 0).astype(np.uint8)
+    work.mkdir(parents=True, exist_ok=True)
+    fp = fingerprint(src, tgt, cfg, mode, imagery)
+    progress("tiling", 0.01)
+    with timer.stage("tiling"):
+        images = ImageFolders(**{k: str(v) for k, v in folders.items()}) \
+            if imagery is not None else None
+        tasks = plan(src, tgt, cfg, mode, images, work, fp)
+    records: dict[int, dict] = {}
+    manifest = {"fingerprint": fp, "tiles": records}
+
+    def done(task, rec):
+        records[task.tile.index] = rec
+        if rec.get("status") == "skipped":
+            log(f"tile {task.tile.index}: skipped ({rec['reason']})")
+        elif rec.get("status") == "failed":
+            log(f"tile {task.tile.index}: failed, its points get no estimate ({rec['error']})")
+        write_json(work / "manifest.json", manifest)
+
+    t0 = time.perf_counter()
+    execution = execute(tasks, done, lambda s, f: progress(s, 0.03 + 0.85 * f), log,
+                        workers, scheduler, worker_memory)
+    timer.stages["tiles_wall"] = time.perf_counter() - t0
+    if execution["failed"] == len(tasks):
+        first = next(iter(records.values()))
+        raise InputError(f"every tile failed; the first: {first.get('error')}", source)
+    for rec in records.values():              # time per stage, summed over tiles
+        for k, v in rec.get("timings_s", {}).items():
+            if k not in ("total", "read"):
+                timer.stages[k] = timer.stages.get(k, 0.0) + v
+    progress("write", 0.9)
+    with timer.stage("write"):
+        counts = merge(tasks, records, out, GPKG_MAX_POINTS,
+                       lambda s, f: progress(s, 0.9 + 0.09 * f))
+    tiles = [{**t.tile.to_dict(), **records[t.tile.index]} for t in tasks]
+    gpkg = counts.pop("gpkg")
+    info = {
+        "dvf_geo": __version__, "method": method, "mode": mode, "images": image_record,
+        "inputs": {"source": str(source), "target": str(target)},
+        "config": cfg.to_dict(), "versions": versions(), "timings_s": timer.to_dict(),
+        "execution": execution,
+        "counts": {"source_points": counts["source_points"], "target_points": tgt.count,
+                   "estimated_points": counts["estimated_points"],
+                   "per_level": counts["per_level"],
+                   "tiles": len(tasks), "tiles_failed": execution["failed"]},
+        "mean_resolution_m": counts["mean_resolution_m"],
+        "coverage": counts["coverage"],
+        "tiles": tiles,
+        "gpkg": _gpkg_record(gpkg),
+    }
+    write_json(out / "run.json", info)
+    progress("done", 1.0)
+    return info
+
+
+def _gpkg_record(gpkg: dict) -> dict:
+    return {k: gpkg[k] for k in ("points", "estimated_points", "voxel_size_m", "arrows",
+                                 "arrow_spacing_m", "styles")}
+
+
+def _run_baseline(source, target, out, cfg: RunConfig, method: str, overwrite: bool,
+                  progress) -> dict:
+    """A baseline method on the whole epochs in memory (they are not tiled)."""
+    timer = Timer()
+    progress("read", 0.0)
+    with timer.stage("read"):
+        src, tgt = load_epochs(source, target, cfg.max_displacement)
+    out = prepare_out_dir(out, PRODUCTS, overwrite)
+    progress(method, 0.2)
+    with timer.stage(method):
+        d = _baseline(method, src.xyz, tgt.xyz, cfg)
+    level = np.where(np.isfinite(d).all(axis=1), 1, 0).astype(np.uint8)
     progress("write", 0.92)
     with timer.stage("write"):
-        write_dvf(out / "displacements.laz", src, d, level, extra, _EXTRA_DESCRIPTIONS)
-        gpkg = write_gpkg(out / "displacements.gpkg", src, d, level,
-                          {_GPKG_COLUMNS.get(k, k): v for k, v in extra.items()}, GPKG_MAX_POINTS)
+        write_dvf(out / "displacements.laz", src, d, level)
+        gpkg = write_gpkg(out / "displacements.gpkg", src, d, level, None, GPKG_MAX_POINTS)
     res = mean_resolution(src.xyz, 200_000)
     valid = level > 0
     info = {
-        "dvf_geo": __version__, "method": method, "mode": mode, "images": image_record,
+        "dvf_geo": __version__, "method": method, "mode": None, "images": {},
         "inputs": {"source": str(source), "target": str(target)},
         "config": cfg.to_dict(), "versions": versions(), "timings_s": timer.to_dict(),
         "counts": {"source_points": len(src), "target_points": len(tgt),
@@ -165,9 +219,8 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
                    "per_level": {str(k): int((level == k).sum()) for k in (1, 2, 3)}},
         "mean_resolution_m": res,
         "coverage": spatial_coverage(src.xyz, valid, res),
-        "tiles": tiles,
-        "gpkg": {k: gpkg[k] for k in ("points", "estimated_points", "voxel_size_m", "arrows",
-                                      "arrow_spacing_m", "styles")},
+        "tiles": [],
+        "gpkg": _gpkg_record(gpkg),
     }
     write_json(out / "run.json", info)
     progress("done", 1.0)

@@ -53,37 +53,93 @@ def projection_axes(lo: np.ndarray, hi: np.ndarray) -> tuple[int, int]:
     return tuple(a for a in range(3) if a != normal)  # type: ignore[return-value]
 
 
+@dataclass(frozen=True)
+class CountGrid:
+    """A grid in the projection plane on which both epochs' points are counted.
+
+    Tile cuts fall on its cell edges, so tile point counts come from the grid alone and
+    the tile plan never needs the points themselves.
+    """
+
+    axes: tuple[int, int]
+    lo: np.ndarray          # (2,) lower corner
+    cell: np.ndarray        # (2,) cell size
+    shape: tuple[int, int]
+
+    @classmethod
+    def covering(cls, lo: np.ndarray, hi: np.ndarray, cells: int = 1024) -> "CountGrid":
+        """The grid over the 3-D box (lo, hi) in its plane of largest area, with at most
+        ``cells`` cells along its longer side (grown by 1 mm, so no point lies on its edge)."""
+        axes = projection_axes(lo, hi)
+        pad = 1e-3                                   # every point strictly inside
+        l2 = np.asarray(lo, float)[list(axes)] - pad
+        h2 = np.asarray(hi, float)[list(axes)] + pad
+        ext = np.maximum(h2 - l2, 1e-6)
+        side = ext.max() / cells
+        shape = tuple(int(max(1, np.ceil(e / side))) for e in ext)
+        return cls(axes, l2, ext / np.asarray(shape), shape)  # type: ignore[arg-type]
+
+    def count(self, xyz: np.ndarray) -> np.ndarray:
+        """Points of (N, 3) ``xyz`` per cell."""
+        c = np.floor((xyz[:, list(self.axes)] - self.lo) / self.cell).astype(np.int64)
+        c = np.clip(c, 0, np.asarray(self.shape) - 1)
+        return np.bincount(c[:, 0] * self.shape[1] + c[:, 1],
+                           minlength=self.shape[0] * self.shape[1]).reshape(self.shape)
+
+    def edge(self, axis: int, i: int) -> float:
+        """Coordinate of the ``i``-th cell edge along in-plane axis ``axis`` (0 or 1)."""
+        return float(self.lo[axis] + i * self.cell[axis])
+
+
 def plan_tiles(src: np.ndarray, tgt: np.ndarray, max_points: int) -> list[Tile]:
-    """Bisect the joint bounding box until each tile holds fewer than ``max_points`` points
-    of either epoch (halving the longer in-plane side each time).
+    """Tiles of two in-memory epochs (see :func:`plan_from_counts`)."""
+    lo = np.minimum(src.min(axis=0), tgt.min(axis=0))
+    hi = np.maximum(src.max(axis=0), tgt.max(axis=0))
+    grid = CountGrid.covering(lo, hi)
+    return plan_from_counts(grid, grid.count(src), grid.count(tgt), max_points)
+
+
+def plan_from_counts(grid: CountGrid, count_src: np.ndarray, count_tgt: np.ndarray,
+                     max_points: int) -> list[Tile]:
+    """Bisect the grid until each tile holds fewer than ``max_points`` points of either
+    epoch, halving the longer side each time (the cut on the cell edge nearest its middle).
 
     Parameters
     ----------
-    src, tgt
-        (N, 3) and (M, 3) points.
+    grid
+        The grid both epochs were counted on.
+    count_src, count_tgt
+        Points per cell of each epoch.
     max_points
         Largest number of points of either epoch in a tile core.
     """
-    lo = np.minimum(src.min(axis=0), tgt.min(axis=0))
-    hi = np.maximum(src.max(axis=0), tgt.max(axis=0))
-    axes = projection_axes(lo, hi)
-    ps, pt = src[:, list(axes)], tgt[:, list(axes)]
+    cs = np.pad(count_src, ((1, 0), (1, 0))).cumsum(0).cumsum(1)   # summed-area tables
+    ct = np.pad(count_tgt, ((1, 0), (1, 0))).cumsum(0).cumsum(1)
+
+    def total(table, a0, a1, b0, b1):
+        return table[a1, b1] - table[a0, b1] - table[a1, b0] + table[a0, b0]
+
     boxes = []
-    stack = [(lo[list(axes)].astype(float), hi[list(axes)].astype(float), (True, True),
-              np.arange(len(ps)), np.arange(len(pt)))]
+    stack = [(0, grid.shape[0], 0, grid.shape[1])]
     while stack:
-        blo, bhi, last, si, ti = stack.pop()
-        if max(len(si), len(ti)) < max_points or np.max(bhi - blo) < 1e-3:
-            boxes.append((blo, bhi, last))
+        a0, a1, b0, b1 = stack.pop()
+        n = max(total(cs, a0, a1, b0, b1), total(ct, a0, a1, b0, b1))
+        size = ((a1 - a0) * grid.cell[0], (b1 - b0) * grid.cell[1])
+        k = int(np.argmax(size))
+        span = (a1 - a0, b1 - b0)[k]
+        if n < max_points or span < 2:
+            boxes.append((a0, a1, b0, b1))
             continue
-        k = int(np.argmax(bhi - blo))
-        mid = 0.5 * (blo[k] + bhi[k])
-        lo_hi, hi_lo = bhi.copy(), blo.copy()
-        lo_hi[k], hi_lo[k] = mid, mid
-        last_lo = tuple(False if a == k else last[a] for a in range(2))
-        s_low, t_low = ps[si, k] < mid, pt[ti, k] < mid
-        stack.append((hi_lo, bhi, last, si[~s_low], ti[~t_low]))
-        stack.append((blo, lo_hi, last_lo, si[s_low], ti[t_low]))
-    boxes.sort(key=lambda b: (b[0][1], b[0][0]))
-    return [Tile(i, axes, tuple(map(float, b[0])), tuple(map(float, b[1])), b[2])
-            for i, b in enumerate(boxes)]
+        lo_k = (a0, b0)[k]
+        mid = lo_k + span // 2
+        if k == 0:
+            stack += [(mid, a1, b0, b1), (a0, mid, b0, b1)]
+        else:
+            stack += [(a0, a1, mid, b1), (a0, a1, b0, mid)]
+    boxes.sort(key=lambda b: (b[2], b[0]))
+    tiles = []
+    for i, (a0, a1, b0, b1) in enumerate(boxes):
+        lo = (grid.edge(0, a0), grid.edge(1, b0))
+        hi = (grid.edge(0, a1), grid.edge(1, b1))
+        tiles.append(Tile(i, grid.axes, lo, hi, (a1 == grid.shape[0], b1 == grid.shape[1])))
+    return tiles

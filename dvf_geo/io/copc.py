@@ -115,3 +115,43 @@ def write_copc(path: str | os.PathLike, cloud: PointCloud, leaf_points: int = 10
             writer.AddNode(copclib.VoxelKey(d, x, y, z), copclib.VectorChar(raw))
         writer.Close()
     return path
+
+
+def prepare_copc(source: str | os.PathLike, out: str | os.PathLike, overwrite: bool = False,
+                 progress=None) -> dict:
+    """Convert a point cloud file to COPC (``dvfgeo prepare``).
+
+    Parameters
+    ----------
+    source
+        LAS, LAZ or PLY file.
+    out
+        The COPC file to write (must end in ``.copc.laz``).
+    overwrite
+        Replace an existing ``out``.
+
+    Returns
+    -------
+    dict
+        ``path``, ``points`` and ``seconds``.
+    """
+    import time
+
+    from ..errors import OutputExistsError
+    from . import read_points
+
+    t = time.perf_counter()
+    out = Path(out)
+    if not out.name.lower().endswith(".copc.laz"):
+        raise PointCloudError("a COPC file name must end in .copc.laz", out)
+    if out.exists() and not overwrite:
+        raise OutputExistsError("exists (use --overwrite to replace it)", out)
+    progress = progress or (lambda s, f: None)
+    progress("read", 0.0)
+    cloud = read_points(source)
+    if len(cloud) == 0:
+        raise PointCloudError("no points to convert", source)
+    progress("write COPC", 0.4)
+    write_copc(out, cloud)
+    progress("done", 1.0)
+    return {"path": str(out), "points": len(cloud), "seconds": round(time.perf_counter() - t, 2)}

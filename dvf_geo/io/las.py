@@ -123,6 +123,57 @@ def _output_format(cloud: PointCloud) -> int:
     return 7 if cloud.rgb is not None else 6
 
 
+def _header(cloud: PointCloud, extra: dict[str, np.dtype], descriptions: dict[str, str],
+            path: Path) -> laspy.LasHeader:
+    """A LAS 1.4 header for ``cloud`` plus the extra dimensions ``extra`` (name: dtype)."""
+    header = laspy.LasHeader(version="1.4", point_format=_output_format(cloud))
+    header.scales = cloud.scale
+    header.offsets = cloud.offset
+    standard = set(header.point_format.dimension_names)
+    params = []
+    for name, arr in cloud.dims.items():
+        if name in cloud.dim_meta and name not in standard and name not in extra:
+            meta = cloud.dim_meta[name]
+            params.append(laspy.ExtraBytesParams(name, arr.dtype, description=meta.description))
+    for name, dtype in extra.items():
+        if name in standard:
+            raise PointCloudError(f"extra dimension {name!r} clashes with an existing one", path)
+        params.append(laspy.ExtraBytesParams(name, np.dtype(dtype),
+                                             description=descriptions.get(name, "")[:31]))
+    if params:
+        header.add_extra_dims(params)
+    if cloud.crs is not None:
+        header.add_crs(cloud.crs)
+    return header
+
+
+def _record(header: laspy.LasHeader, cloud: PointCloud,
+            extra: dict[str, np.ndarray]) -> laspy.ScaleAwarePointRecord:
+    """The points of ``cloud`` and the ``extra`` values as a record of ``header``'s format."""
+    rec = laspy.ScaleAwarePointRecord.zeros(len(cloud), header=header)
+    rec.x, rec.y, rec.z = cloud.xyz[:, 0], cloud.xyz[:, 1], cloud.xyz[:, 2]
+    if cloud.rgb is not None:
+        raw = np.rint(np.clip(cloud.rgb, 0, 1) * cloud.rgb_max).astype(np.uint16)
+        rec.red, rec.green, rec.blue = raw[:, 0], raw[:, 1], raw[:, 2]
+    if cloud.intensity is not None:
+        rec.intensity = cloud.intensity
+    if cloud.classification is not None:
+        rec.classification = cloud.classification
+    names = set(header.point_format.dimension_names)
+    for name, arr in cloud.dims.items():
+        if name in extra:
+            continue
+        if name in names:
+            rec[name] = arr
+        elif name == "scan_angle_rank":  # LAS <= 1.3 degrees -> 1.4 units of 0.006 degrees
+            rec["scan_angle"] = np.rint(arr.astype(np.float64) / 0.006).astype(np.int16)
+    for name, arr in extra.items():
+        if len(arr) != len(cloud):
+            raise ValueError(f"extra dimension {name!r} has {len(arr)} values for {len(cloud)}")
+        rec[name] = arr
+    return rec
+
+
 def write_las(path: str | os.PathLike, cloud: PointCloud,
               extra: dict[str, np.ndarray] | None = None,
               descriptions: dict[str, str] | None = None) -> Path:
@@ -148,54 +199,62 @@ def write_las(path: str | os.PathLike, cloud: PointCloud,
     Path
         The written file.
     """
-    path = Path(path)
     extra = extra or {}
-    descriptions = descriptions or {}
-    header = laspy.LasHeader(version="1.4", point_format=_output_format(cloud))
-    header.scales = cloud.scale
-    header.offsets = cloud.offset
-    _check_quantisation(cloud, path)
-    standard = set(header.point_format.dimension_names)
-    own = {k: v for k, v in cloud.dims.items() if k not in extra}
-    params = []
-    for name, arr in own.items():
-        if name in cloud.dim_meta and name not in standard:
-            meta = cloud.dim_meta[name]
-            params.append(laspy.ExtraBytesParams(name, arr.dtype, description=meta.description))
-    for name, arr in extra.items():
-        if name in standard:
-            raise PointCloudError(f"extra dimension {name!r} clashes with an existing one", path)
-        if len(arr) != len(cloud):
-            raise ValueError(f"extra dimension {name!r} has {len(arr)} values for {len(cloud)}")
-        params.append(laspy.ExtraBytesParams(name, np.asarray(arr).dtype,
-                                             description=descriptions.get(name, "")[:31]))
-    if params:
-        header.add_extra_dims(params)
-    if cloud.crs is not None:
-        header.add_crs(cloud.crs)
-    las = laspy.LasData(header)
-    las.points = laspy.ScaleAwarePointRecord.zeros(len(cloud), header=header)
-    las.x, las.y, las.z = cloud.xyz[:, 0], cloud.xyz[:, 1], cloud.xyz[:, 2]
-    if cloud.rgb is not None:
-        raw = np.rint(np.clip(cloud.rgb, 0, 1) * cloud.rgb_max).astype(np.uint16)
-        las.red, las.green, las.blue = raw[:, 0], raw[:, 1], raw[:, 2]
-    if cloud.intensity is not None:
-        las.intensity = cloud.intensity
-    if cloud.classification is not None:
-        las.classification = cloud.classification
-    names = set(las.point_format.dimension_names)
-    for name, arr in own.items():
-        if name in names:
-            las[name] = arr
-        elif name == "scan_angle_rank":  # LAS <= 1.3 degrees -> 1.4 units of 0.006 degrees
-            las["scan_angle"] = np.rint(arr.astype(np.float64) / 0.006).astype(np.int16)
-    for name, arr in extra.items():
-        las[name] = arr
-    with atomic_path(path) as tmp, open(tmp, "wb") as stream:
+    with LasStreamWriter(path, cloud, {k: np.asarray(v).dtype for k, v in extra.items()},
+                         descriptions) as writer:
+        writer.write(cloud, extra)
+    return Path(path)
+
+
+class LasStreamWriter:
+    """Write LAS/LAZ 1.4 chunk by chunk under a temporary name; rename on a clean close.
+
+    Parameters
+    ----------
+    path
+        Output file (LAZ when it ends in ``.laz``).
+    template
+        A cloud (any number of points) giving the format, scale, offset, CRS and own
+        dimensions; every written chunk must share them.
+    extra
+        Extra dimensions added to each point: name to dtype.
+    descriptions
+        Their descriptions.
+    """
+
+    def __init__(self, path: str | os.PathLike, template: PointCloud,
+                 extra: dict[str, np.dtype] | None = None,
+                 descriptions: dict[str, str] | None = None) -> None:
+        self.path = Path(path)
+        self.header = _header(template, dict(extra or {}), descriptions or {}, self.path)
+        self._atomic = atomic_path(self.path)
+        self._tmp = self._atomic.__enter__()
+        self._stream = open(self._tmp, "wb")
         # a stream, not the path: laspy decides compression from a path's extension, and
         # the temporary name does not end in .laz
-        las.write(stream, do_compress=path.suffix.lower() == ".laz")
-    return path
+        self._writer = laspy.open(self._stream, mode="w", header=self.header, closefd=False,
+                                  do_compress=self.path.suffix.lower() == ".laz")
+        self.count = 0
+
+    def write(self, cloud: PointCloud, extra: dict[str, np.ndarray]) -> None:
+        """Append the points of ``cloud`` with their ``extra`` values."""
+        _check_quantisation(cloud, self.path)
+        if len(cloud):
+            self._writer.write_points(_record(self.header, cloud, extra))
+            self.count += len(cloud)
+
+    def __enter__(self) -> "LasStreamWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        try:
+            self._writer.close()
+        finally:
+            self._stream.close()
+        if exc_type is None:
+            self._atomic.__exit__(None, None, None)
+        else:
+            self._atomic.__exit__(exc_type, exc, tb)
 
 
 def _check_quantisation(cloud: PointCloud, path: Path) -> None:
