@@ -113,13 +113,14 @@ def main() -> None:
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
 @click.option("--pose-error-px", type=click.FloatRange(min=0), default=2.0, show_default=True,
               help="Error of the written camera poses, in pixels.")
+@click.option("--no-images", is_flag=True, help="Point clouds, truth and stations only.")
 @overwrite_option
 @progress_options
-def simulate(out, preset, seed, pose_error_px, overwrite, progress, quiet):
+def simulate(out, preset, seed, pose_error_px, no_images, overwrite, progress, quiet):
     """Generate a simulated two-epoch TLS scene with images and ground truth in OUT."""
     from .simulate import simulate as _simulate
 
-    info = _simulate(out, preset, seed, pose_error_px, overwrite, progress)
+    info = _simulate(out, preset, seed, pose_error_px, overwrite, progress, not no_images)
     if not quiet:
         click.echo(f"{out}: {info['points']['source']} source and {info['points']['target']} "
                    f"target points, {info['images_per_epoch']} images per epoch, "
@@ -204,11 +205,13 @@ def compare(dvf, stations, out, radius, columns, stations_crs, station_radius, o
               "its workers need dvf-geo, the inputs and OUT on shared storage.")
 @click.option("--worker-memory", default="auto", show_default=True, metavar="SIZE",
               help="Memory limit of each local worker (e.g. 4GB; auto: RAM / workers).")
+@click.option("--copc", is_flag=True, help="Also write displacements.copc.laz, a COPC copy "
+              "of the field (built in memory, about 300 bytes per point).")
 @max_displacement_option
 @overwrite_option
 @progress_options
 def run(source, target, out, mode, source_images, source_cameras, target_images,
-        target_cameras, method, config_path, workers, scheduler, worker_memory,
+        target_cameras, method, config_path, workers, scheduler, worker_memory, copc,
         max_displacement, overwrite, progress, quiet):
     """Estimate the displacement field from SOURCE to TARGET.
 
@@ -223,7 +226,7 @@ def run(source, target, out, mode, source_images, source_cameras, target_images,
     cfg = load_config(config_path, max_displacement=max_displacement, mode=mode)
     info = _run(source, target, out, cfg, method, overwrite, progress, progress.log,
                 source_images, source_cameras, target_images, target_cameras, workers,
-                scheduler, worker_memory)
+                scheduler, worker_memory, copc)
     if not quiet:
         click.echo(json.dumps({k: info[k] for k in ("method", "mode", "counts", "coverage")}
                               | {"total_s": info["timings_s"]["total"]}))
@@ -235,9 +238,9 @@ def run(source, target, out, mode, source_images, source_cameras, target_images,
 @overwrite_option
 @progress_options
 def prepare(source, out, overwrite, progress, quiet):
-    """Convert a LAS/LAZ/PLY epoch to COPC (OUT.copc.laz) for bounded reads per tile.
+    """Convert a LAS/LAZ/PLY file to COPC (OUT.copc.laz) for bounded reads per tile.
 
-    The conversion holds the epoch in memory once (about 200 bytes per point); for epochs
+    The conversion holds the cloud in memory once (about 300 bytes per point); for epochs
     beyond this machine's memory use PDAL's tile pipeline (pdal_pipelines/tile.json).
     """
     from .io.copc import prepare_copc

@@ -17,6 +17,8 @@ from scipy.spatial import cKDTree
 from .config import CoarseConfig
 from .groups import argmin_by, rank_in_group
 
+_CELLS_PER_RADIUS = 2
+
 
 @dataclass
 class PointMatches:
@@ -39,16 +41,22 @@ def feature_matches(src_xyz: np.ndarray, src_f: np.ndarray, tgt_xyz: np.ndarray,
     if len(src_xyz) == 0 or len(tgt_xyz) == 0:
         e = np.zeros(0, dtype=np.int64)
         return e, e, np.zeros(0, np.float32)
+    # cells of half the radius: the 5x5x5 cells around a source cell hold every target
+    # within the radius, and 2.4 times fewer others than 3x3x3 cells of the radius
     origin = np.minimum(src_xyz.min(axis=0), tgt_xyz.min(axis=0))
-    cs = np.floor((src_xyz - origin) / radius).astype(np.int64)
-    ct = np.floor((tgt_xyz - origin) / radius).astype(np.int64)
-    dims = np.maximum(cs.max(axis=0), ct.max(axis=0)) + 3
-    lin = lambda c: ((c[:, 0] + 1) * dims[1] + c[:, 1] + 1) * dims[2] + c[:, 2] + 1  # noqa
+    cell_size = radius / _CELLS_PER_RADIUS
+    cs = np.floor((src_xyz - origin) / cell_size).astype(np.int64)
+    ct = np.floor((tgt_xyz - origin) / cell_size).astype(np.int64)
+    m = _CELLS_PER_RADIUS
+    dims = np.maximum(cs.max(axis=0), ct.max(axis=0)) + 2 * m + 1
+    lin = lambda c: ((c[:, 0] + m) * dims[1] + c[:, 1] + m) * dims[2] + c[:, 2] + m  # noqa
     ls, lt = lin(cs), lin(ct)
     t_order = np.argsort(lt, kind="stable")
     lt_sorted = lt[t_order]
-    offsets = np.array([(dx * dims[1] + dy) * dims[2] + dz for dx in (-1, 0, 1)
-                        for dy in (-1, 0, 1) for dz in (-1, 0, 1)])
+    span = range(-m, m + 1)
+    offsets = np.array([(dx * dims[1] + dy) * dims[2] + dz for dx in span for dy in span
+                        for dz in span])
+    t_sq = (tgt_xyz ** 2).sum(axis=1)
     out_s, out_t, out_c = [], [], []
     s_order = np.argsort(ls, kind="stable")
     cells, starts = np.unique(ls[s_order], return_index=True)
@@ -61,7 +69,8 @@ def feature_matches(src_xyz: np.ndarray, src_f: np.ndarray, tgt_xyz: np.ndarray,
         if len(ti) == 0:
             continue
         cost = 2.0 - 2.0 * (src_f[si] @ tgt_f[ti].T)
-        d2 = ((src_xyz[si, None, :] - tgt_xyz[None, ti, :]) ** 2).sum(axis=2)
+        p = src_xyz[si]
+        d2 = (p ** 2).sum(axis=1)[:, None] + t_sq[ti][None, :] - 2.0 * (p @ tgt_xyz[ti].T)
         cost[d2 > radius * radius] = np.inf
         kk = min(k, len(ti))
         part = np.argpartition(cost, kk - 1, axis=1)[:, :kk]

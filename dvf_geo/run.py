@@ -23,7 +23,7 @@ from .progress import silent
 from .resolution import mean_resolution, spatial_coverage
 from .runinfo import Timer, prepare_out_dir, versions, write_json
 
-PRODUCTS = ("displacements.laz", "displacements.gpkg", "run.json")
+PRODUCTS = ("displacements.laz", "displacements.gpkg", "run.json", "displacements.copc.laz")
 #: Most points in displacements.gpkg's point layer (more are thinned on a voxel grid).
 GPKG_MAX_POINTS = 200_000
 METHODS = ("dvf", "c2c", "m3c2", "piecewise-icp")
@@ -85,7 +85,7 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
         cfg: RunConfig | None = None, method: str = "dvf", overwrite: bool = False,
         progress=silent, log=print, source_images=None, source_cameras=None,
         target_images=None, target_cameras=None, workers: int | None = None,
-        scheduler: str | None = None, worker_memory: str = "auto") -> dict:
+        scheduler: str | None = None, worker_memory: str = "auto", copc: bool = False) -> dict:
     """Estimate the displacement field from ``source`` to ``target`` into ``out``.
 
     Parameters
@@ -111,6 +111,9 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
         Run the tiles on a local Dask cluster of ``workers`` processes (each limited to
         ``worker_memory``) or on the Dask scheduler at ``scheduler``; in this process
         when both are None.
+    copc
+        Also write ``displacements.copc.laz`` (a COPC copy of the field, built in memory:
+        about 300 bytes per point).
 
     Returns
     -------
@@ -166,6 +169,11 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
     with timer.stage("write"):
         counts = merge(tasks, records, out, GPKG_MAX_POINTS,
                        lambda s, f: progress(s, 0.9 + 0.09 * f))
+        if copc:
+            from .io.copc import prepare_copc
+
+            progress("write COPC copy", 0.99)
+            prepare_copc(out / "displacements.laz", out / "displacements.copc.laz", True)
     tiles = [{**t.tile.to_dict(), **records[t.tile.index]} for t in tasks]
     gpkg = counts.pop("gpkg")
     info = {

@@ -103,6 +103,30 @@ def test_copc_bounds_query(tmp_path):
     assert len(read_points(plain, bounds=(lo, hi))) == inside.sum()
 
 
+def test_copc_keeps_extra_dimensions(tmp_path):
+    import copclib
+
+    cloud = _lv95_cloud(20_000, seed=2)
+    cloud.xyz = np.rint((cloud.xyz - cloud.offset) / cloud.scale) * cloud.scale + cloud.offset
+    extra = {"DisplacementX": np.linspace(-1, 1, len(cloud)),
+             "DVFLevel": (np.arange(len(cloud)) % 4).astype(np.uint8),
+             "DVFMADD": np.full(len(cloud), 0.25, np.float32)}
+    path = write_copc(tmp_path / "d.copc.laz", cloud, leaf_points=3000, extra=extra,
+                      descriptions={"DVFMADD": "MADD (m)"})
+    back = read_points(path)
+    order, back_order = np.lexsort(cloud.xyz.T), np.lexsort(back.xyz.T)
+    np.testing.assert_array_equal(back.xyz[back_order], cloud.xyz[order])
+    for name, values in extra.items():
+        assert back.dims[name].dtype == values.dtype
+        np.testing.assert_array_equal(back.dims[name][back_order], values[order])
+    assert back.dim_meta["DVFMADD"].description == "MADD (m)"
+    # an octree query and another COPC reader see the same points
+    lo = cloud.xyz.min(axis=0) + 50
+    part = read_points(path, bounds=(lo, lo + 100))
+    assert 0 < len(part) < len(cloud) and set(part.dims) >= set(extra)
+    assert copclib.FileReader(str(path)).copc_config.las_header.point_count == len(cloud)
+
+
 def test_ascii_ply(tmp_path):
     path = tmp_path / "a.ply"
     path.write_text("ply\nformat ascii 1.0\ncomment crs EPSG:2056\nelement vertex 2\n"

@@ -8,6 +8,7 @@ remaining points number at most ``leaf_points`` keeps all of them.
 from __future__ import annotations
 
 import os
+import struct
 from pathlib import Path
 
 import laspy
@@ -52,11 +53,14 @@ def _lod_levels(xyz: np.ndarray, lo: np.ndarray, half: float, leaf_points: int,
     return depth, key
 
 
-def write_copc(path: str | os.PathLike, cloud: PointCloud, leaf_points: int = 100_000) -> Path:
+def write_copc(path: str | os.PathLike, cloud: PointCloud, leaf_points: int = 100_000,
+               extra: dict[str, np.ndarray] | None = None,
+               descriptions: dict[str, str] | None = None) -> Path:
     """Write a cloud as a COPC file (LAS 1.4, point format 6 or 7), atomically.
 
-    Coordinates, scale, offset, CRS, colours, intensity and classification are kept;
-    other dimensions are not written (COPC files here carry the standard dimensions).
+    Coordinates, scale, offset, CRS, colours, intensity, classification, the standard
+    dimensions of format 6/7 and the cloud's extra-bytes dimensions are kept; ``extra`` adds
+    more (as :func:`dvf_geo.io.las.write_las` does).
 
     Parameters
     ----------
@@ -66,28 +70,25 @@ def write_copc(path: str | os.PathLike, cloud: PointCloud, leaf_points: int = 10
         The points (at least one).
     leaf_points
         A node holding at most this many points gets no children.
+    extra, descriptions
+        Additional per-point dimensions by name, and their descriptions.
     """
     import copclib
+
+    from .las import _check_quantisation, _header, _record
 
     path = Path(path)
     if len(cloud) == 0:
         raise PointCloudError("cannot write an empty COPC file", path)
-    fmt = 7 if cloud.rgb is not None else 6
-    header = laspy.LasHeader(version="1.4", point_format=fmt)
-    header.scales, header.offsets = cloud.scale, cloud.offset
-    rec = laspy.ScaleAwarePointRecord.zeros(len(cloud), header=header)
-    rec.x, rec.y, rec.z = cloud.xyz[:, 0], cloud.xyz[:, 1], cloud.xyz[:, 2]
-    if cloud.rgb is not None:
-        raw = np.rint(np.clip(cloud.rgb, 0, 1) * cloud.rgb_max).astype(np.uint16)
-        rec.red, rec.green, rec.blue = raw.T
-    if cloud.intensity is not None:
-        rec.intensity = cloud.intensity
-    if cloud.classification is not None:
-        rec.classification = cloud.classification
-    for name in ("gps_time", "point_source_id", "user_data", "return_number",
-                 "number_of_returns"):
-        if name in cloud.dims:
-            rec[name] = cloud.dims[name]
+    _check_quantisation(cloud, path)
+    extra = extra or {}
+    header = _header(cloud, {k: np.asarray(v).dtype for k, v in extra.items()},
+                     descriptions or {}, path)
+    if header.point_format.id not in (6, 7):
+        header = _header(_without_nir(cloud), {k: np.asarray(v).dtype for k, v in extra.items()},
+                         descriptions or {}, path)
+    rec = _record(header, cloud, extra)
+    fmt = header.point_format.id
     # Quantised coordinates as stored, so the octree cube contains every stored point.
     stored = np.column_stack([np.asarray(rec.x), np.asarray(rec.y), np.asarray(rec.z)])
     lo, hi = stored.min(axis=0), stored.max(axis=0)
@@ -96,8 +97,10 @@ def write_copc(path: str | os.PathLike, cloud: PointCloud, leaf_points: int = 10
     depth, key = _lod_levels(stored, centre - half, half, leaf_points)
 
     wkt = cloud.crs.to_wkt() if cloud.crs is not None else ""
+    n_extra = header.point_format.num_extra_bytes
     cfg = copclib.CopcConfigWriter(fmt, copclib.Vector3(*cloud.scale),
-                                   copclib.Vector3(*cloud.offset), wkt, copclib.EbVlr(0), False)
+                                   copclib.Vector3(*cloud.offset), wkt,
+                                   copclib.EbVlr(n_extra), False)
     cfg.copc_info.center_x, cfg.copc_info.center_y, cfg.copc_info.center_z = map(float, centre)
     cfg.copc_info.halfsize = half
     cfg.copc_info.spacing = 2.0 * half / _GRID
@@ -114,7 +117,63 @@ def write_copc(path: str | os.PathLike, cloud: PointCloud, leaf_points: int = 10
             raw = np.frombuffer(rec.array[order[s:e]].tobytes(), dtype=np.int8)
             writer.AddNode(copclib.VoxelKey(d, x, y, z), copclib.VectorChar(raw))
         writer.Close()
+        if n_extra:
+            _describe_extra_bytes(tmp, header)
     return path
+
+
+def _without_nir(cloud: PointCloud) -> PointCloud:
+    """COPC allows point formats 6-8 but copclib writes 6 and 7: NIR is not carried."""
+    from dataclasses import replace
+
+    return replace(cloud, dims={k: v for k, v in cloud.dims.items() if k != "nir"})
+
+
+def _vlrs(data: bytes) -> tuple[int, list[tuple[bytes, int, bytes]]]:
+    """(start of the first VLR, [(user id, record id, whole VLR bytes)]) of a LAS file."""
+    header_size = struct.unpack_from("<H", data, 94)[0]
+    count = struct.unpack_from("<I", data, 100)[0]
+    pos, out = header_size, []
+    for _ in range(count):
+        user = data[pos + 2:pos + 18].rstrip(b"\0")
+        rid, length = struct.unpack_from("<HH", data, pos + 18)
+        out.append((user, rid, data[pos:pos + 54 + length]))
+        pos += 54 + length
+    return header_size, out
+
+
+def _describe_extra_bytes(path: Path, header: laspy.LasHeader) -> None:
+    """Replace copclib's anonymous extra-bytes VLR (one undocumented byte per descriptor)
+    with the named, typed one of ``header``, in place, and drop copclib's extents VLR.
+
+    The real VLR is shorter (one descriptor per dimension instead of per byte), so the VLRs
+    after it move up and the freed bytes stay as padding before the point data (LAS 1.4
+    allows bytes between the VLRs and the points); every file offset is unchanged.
+    """
+    import io
+
+    probe = io.BytesIO()
+    with laspy.open(probe, mode="w", header=header, closefd=False) as w:
+        w.write_points(laspy.ScaleAwarePointRecord.zeros(0, header=header))
+    ours = [v for u, r, v in _vlrs(probe.getvalue())[1] if u == b"LASF_Spec" and r == 4]
+    with open(path, "r+b") as fh:
+        fh.seek(96)
+        points_at = struct.unpack("<I", fh.read(4))[0]
+        fh.seek(0)
+        start, vlrs = _vlrs(fh.read(points_at))
+        end = start + sum(len(v) for *_, v in vlrs)
+        # copclib's own per-dimension extents VLR (copc/10000, not part of COPC) counts one
+        # dimension per anonymous byte: it goes, readers do not need it
+        keep = [(u, r, ours[0] if (u, r) == (b"LASF_Spec", 4) else v) for u, r, v in vlrs
+                if (u, r) != (b"copc", 10000)]
+        block = b"".join(v for *_, v in keep)
+        old = end - start
+        if len(block) > old or not ours:
+            raise PointCloudError("cannot describe the extra bytes of the COPC file", path)
+        fh.seek(start)
+        fh.write(block + b"\0" * (old - len(block)))
+        fh.seek(100)
+        fh.write(struct.pack("<I", len(keep)))
 
 
 def prepare_copc(source: str | os.PathLike, out: str | os.PathLike, overwrite: bool = False,

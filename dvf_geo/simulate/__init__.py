@@ -109,7 +109,7 @@ def _write_epoch_cloud(path: Path, s, origin: np.ndarray, crs: CRS) -> PointClou
 
 def simulate(out_dir: str | os.PathLike, preset: str | Preset = "small", seed: int = 0,
              pose_error_px: float = 2.0, overwrite: bool = False,
-             progress=None) -> dict:
+             progress=None, images: bool = True) -> dict:
     """Generate a two-epoch scene with images and ground truth into ``out_dir``.
 
     Parameters
@@ -127,6 +127,9 @@ def simulate(out_dir: str | os.PathLike, preset: str | Preset = "small", seed: i
         Replace an existing ``out_dir``.
     progress
         Optional callable ``progress(stage: str, fraction: float)``.
+    images
+        Render the camera images and write their COLMAP models (False: point clouds,
+        truth and stations only, for scale tests).
 
     Returns
     -------
@@ -146,7 +149,7 @@ def simulate(out_dir: str | os.PathLike, preset: str | Preset = "small", seed: i
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     try:
-        info = _generate(tmp, params, name, seed, pose_error_px, progress)
+        info = _generate(tmp, params, name, seed, pose_error_px, progress, images)
         if out.exists():
             shutil.rmtree(out)
         os.replace(tmp, out)
@@ -156,7 +159,7 @@ def simulate(out_dir: str | os.PathLike, preset: str | Preset = "small", seed: i
 
 
 def _generate(out: Path, p: Preset, preset_name: str, seed: int, pose_error_px: float,
-              progress) -> dict:
+              progress, images: bool = True) -> dict:
     report = progress or (lambda stage, fraction: None)
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
@@ -212,7 +215,7 @@ def _generate(out: Path, p: Preset, preset_name: str, seed: int, pose_error_px: 
     timings["write_clouds"] = time.perf_counter() - t0 - sum(timings.values())
 
     n_images = _write_images(out, p, casters, stations, lights, texture, rng, origin,
-                             az_span, el_span, step, pose_error_px, report)
+                             az_span, el_span, step, pose_error_px, report) if images else 0
     timings["images"] = time.perf_counter() - t0 - sum(timings.values())
     stations_rows = _write_stations(out / "stations.csv", src, origin, rng)
 

@@ -123,6 +123,7 @@ class EstimateAlgorithm(DvfGeoAlgorithm):
     TARGET_IMAGES, TARGET_CAMERAS = "TARGET_IMAGES", "TARGET_CAMERAS"
     MODE, MAX_DISPLACEMENT, CONFIG = "MODE", "MAX_DISPLACEMENT", "CONFIG"
     REPORT, LOAD, OVERWRITE, OUTPUT = "REPORT", "LOAD_LAYERS", "OVERWRITE", "OUTPUT"
+    WORKERS = "WORKERS"
     MODES = ("auto", "fusion", "3d", "2d")
 
     def name(self):
@@ -142,7 +143,9 @@ class EstimateAlgorithm(DvfGeoAlgorithm):
             "image matches), 3d (point descriptors only) or 2d (image matches lifted to 3D).\n"
             "Maximum displacement: the largest displacement expected, in metres (empty: 10 m or "
             "the configuration file's).\n"
-            "Configuration file: an optional TOML file (see dvf_geo.config).\n\n"
+            "Configuration file: an optional TOML file (see dvf_geo.config).\n"
+            "Parallel workers: 0 runs the tiles one after the other; N runs them on a local "
+            "Dask cluster of N worker processes (large epochs, best as COPC files).\n\n"
             "The output folder receives displacements.laz, displacements.gpkg (layers "
             "'displacements' and 'arrows'), run.json and, unless disabled, report.html. The "
             "GeoPackage layers are loaded with their styles; the LAZ is loaded as a point cloud "
@@ -170,6 +173,9 @@ class EstimateAlgorithm(DvfGeoAlgorithm):
         self.addParameter(QgsProcessingParameterFile(
             self.CONFIG, self.tr("Configuration file (TOML)"), behavior=FILE_BEHAVIOR,
             fileFilter=self.tr("TOML (*.toml);;All files (*.*)"), optional=True))
+        self.addParameter(QgsProcessingParameterNumber(
+            self.WORKERS, self.tr("Parallel workers (0: none)"), type=NUMBER_INTEGER,
+            defaultValue=0, minValue=0))
         self.addParameter(QgsProcessingParameterBoolean(
             self.REPORT, self.tr("Write the HTML report"), defaultValue=True))
         self.addParameter(QgsProcessingParameterBoolean(
@@ -202,6 +208,9 @@ class EstimateAlgorithm(DvfGeoAlgorithm):
             value = self.parameterAsDouble(parameters, self.MAX_DISPLACEMENT, context)
             if value > 0:
                 args += ["--max-displacement", repr(value)]
+        workers = self.parameterAsInt(parameters, self.WORKERS, context)
+        if workers > 0:
+            args += ["--workers", str(workers)]
         overwrite = self.parameterAsBoolean(parameters, self.OVERWRITE, context)
         if overwrite:
             args.append("--overwrite")

@@ -15,7 +15,7 @@ import pytest
 
 pytest.importorskip("qgis.core", reason="needs QGIS's Python (run scripts/test-qgis.sh)")
 
-# --- headless QGIS (no conftest.py here: tests/ modules import "conftest" by name) ---
+# --- headless QGIS through pytest-qgis (qgis_app, qgis_iface, qgis_processing) ---
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 
 REPO = Path(__file__).resolve().parents[2]
@@ -24,54 +24,21 @@ sys.path.insert(0, str(PLUGIN_PARENT))
 
 from qgis.core import QgsApplication, QgsProcessingFeedback
 
-# Headless QGIS with Processing, once per session.
-_PREFIX = os.environ.get("QGIS_PREFIX_PATH", "/usr")
-for p in (os.path.join(_PREFIX, "share", "qgis", "python", "plugins"),
-          os.path.join(_PREFIX, "share", "qgis", "python")):
-    if os.path.isdir(p) and p not in sys.path:
-        sys.path.append(p)
-QgsApplication.setPrefixPath(_PREFIX, True)
-_APP = QgsApplication([], False)
-_APP.initQgis()
-from processing.core.Processing import Processing
-
-Processing.initialize()
-
-
-class StubIface:
-    """Just what the plugin calls on QGIS's iface."""
-
-    def __init__(self):
-        self.toolbar, self.menus = [], []
-
-    def mainWindow(self):
-        return None
-
-    def addToolBarIcon(self, action):
-        self.toolbar.append(action)
-
-    def removeToolBarIcon(self, action):
-        self.toolbar.remove(action)
-
-    def addPluginToMenu(self, menu, action):
-        self.menus.append((menu, action))
-
-    def removePluginMenu(self, menu, action):
-        self.menus.remove((menu, action))
-
 
 @pytest.fixture(scope="session")
-def qgis_app():
-    return _APP
-
-
-@pytest.fixture(scope="session")
-def plugin(qgis_app):
+def plugin(qgis_app, qgis_processing, qgis_iface):
+    """The plugin as QGIS loads it, on pytest-qgis's stubbed iface (a real main window);
+    the iface records the toolbar and menu entries it is given."""
     import dvf_geo_qgis
-    iface = StubIface()
-    plug = dvf_geo_qgis.classFactory(iface)
+
+    qgis_iface.toolbar, qgis_iface.menus = [], []
+    qgis_iface.addToolBarIcon = qgis_iface.toolbar.append
+    qgis_iface.removeToolBarIcon = qgis_iface.toolbar.remove
+    qgis_iface.addPluginToMenu = lambda menu, action: qgis_iface.menus.append((menu, action))
+    qgis_iface.removePluginMenu = lambda menu, action: qgis_iface.menus.remove((menu, action))
+    plug = dvf_geo_qgis.classFactory(qgis_iface)
     plug.initGui()
-    plug.stub_iface = iface
+    plug.stub_iface = qgis_iface
     yield plug
     plug.unload()
 
@@ -249,11 +216,28 @@ def test_styles_applied(estimate):
             assert layer.renderer().type() == "graduatedSymbol", details.name
 
 
-def test_action_opens_estimate_dialog(plugin, monkeypatch):
-    calls = []
-    monkeypatch.setattr(processing, "execAlgorithmDialog", lambda alg, params={}: calls.append(alg))
-    plugin.action.trigger()
-    assert calls == ["dvfgeo:estimate"]
+def test_action_opens_estimate_dialog(plugin):
+    """The toolbar button opens Processing's real dialog of the Estimate algorithm."""
+    from qgis.PyQt.QtCore import QTimer
+    from qgis.PyQt.QtWidgets import QApplication
+
+    seen = {}
+
+    def inspect_and_close():
+        dialog = QApplication.activeModalWidget()
+        if dialog is None:                     # not shown yet: look again
+            QTimer.singleShot(100, inspect_and_close)
+            return
+        seen["algorithm"] = dialog.algorithm().id()
+        seen["title"] = dialog.windowTitle()
+        seen["parent"] = dialog.parent()
+        dialog.reject()
+
+    QTimer.singleShot(100, inspect_and_close)
+    plugin.action.trigger()                    # returns when the modal dialog closes
+    assert seen["algorithm"] == "dvfgeo:estimate"
+    assert "Estimate displacement field" in seen["title"]
+    assert seen["parent"] is plugin.stub_iface.mainWindow()
 
 
 def test_pdal_pipeline(plugin, estimate, tmp_path):
