@@ -54,7 +54,6 @@ class TileTask:
     images: ImageFolders | None
     work: str
     fingerprint: str
-    z_range: tuple[float, float]
 
     @property
     def result(self) -> Path:
@@ -65,8 +64,7 @@ class TileTask:
 def context_bounds(task: TileTask) -> tuple[np.ndarray, np.ndarray]:
     """3-D box of the tile's context: the core grown by the margin in the plane."""
     t, m = task.tile, task.cfg.margin
-    lo = np.full(3, task.z_range[0] - 1.0)
-    hi = np.full(3, task.z_range[1] + 1.0)
+    lo, hi = np.full(3, -np.inf), np.full(3, np.inf)
     for k, ax in enumerate(t.axes):
         lo[ax], hi[ax] = t.lo[k] - m, t.hi[k] + m
     return lo, hi
@@ -101,9 +99,7 @@ def plan(source: EpochFile, target: EpochFile, cfg: RunConfig, mode: str,
     grid = CountGrid.covering(lo, hi)
     counts = [e.count_grid(grid.axes, grid.lo, grid.cell, grid.shape) for e in (source, target)]
     tiles = plan_from_counts(grid, *counts, cfg.tiling.max_points_per_tile)
-    normal = 3 - sum(grid.axes)
-    z = (float(lo[normal]), float(hi[normal]))
-    return [TileTask(t, source, target, cfg, mode, images, str(work), fp, z) for t in tiles]
+    return [TileTask(t, source, target, cfg, mode, images, str(work), fp) for t in tiles]
 
 
 # ------------------------------------------------------------------ one task

@@ -143,6 +143,10 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
         images = ImageFolders(**{k: str(v) for k, v in folders.items()}) \
             if imagery is not None else None
         tasks = plan(src, tgt, cfg, mode, images, work, fp)
+    for epoch in (src, tgt):
+        if len(tasks) > 1 and not epoch.copc:
+            log(f"{epoch.path}: not COPC, so each of the {len(tasks)} tiles streams the whole "
+                "file; convert it once with dvfgeo prepare for bounded reads")
     records: dict[int, dict] = {}
     manifest = {"fingerprint": fp, "tiles": records}
 

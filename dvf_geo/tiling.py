@@ -14,7 +14,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Tile:
-    """One tile: its core box in the projection plane (axes ``axes``)."""
+    """One tile: its core box in the projection plane (axes ``axes``; outer edges infinite)."""
 
     index: int
     axes: tuple[int, int]
@@ -41,8 +41,9 @@ class Tile:
 
     def to_dict(self) -> dict:
         """JSON-ready description."""
-        return {"index": self.index, "axes": list(self.axes), "lo": list(self.lo),
-                "hi": list(self.hi)}
+        finite = lambda v: [float(x) if np.isfinite(x) else None for x in v]  # noqa: E731
+        return {"index": self.index, "axes": list(self.axes), "lo": finite(self.lo),
+                "hi": finite(self.hi)}
 
 
 def projection_axes(lo: np.ndarray, hi: np.ndarray) -> tuple[int, int]:
@@ -139,7 +140,9 @@ def plan_from_counts(grid: CountGrid, count_src: np.ndarray, count_tgt: np.ndarr
     boxes.sort(key=lambda b: (b[2], b[0]))
     tiles = []
     for i, (a0, a1, b0, b1) in enumerate(boxes):
-        lo = (grid.edge(0, a0), grid.edge(1, b0))
-        hi = (grid.edge(0, a1), grid.edge(1, b1))
+        # the grid's outer edges are open, so no point is lost whatever the headers say
+        lo = (-np.inf if a0 == 0 else grid.edge(0, a0), -np.inf if b0 == 0 else grid.edge(1, b0))
+        hi = (np.inf if a1 == grid.shape[0] else grid.edge(0, a1),
+              np.inf if b1 == grid.shape[1] else grid.edge(1, b1))
         tiles.append(Tile(i, grid.axes, lo, hi, (a1 == grid.shape[0], b1 == grid.shape[1])))
     return tiles

@@ -146,3 +146,20 @@ def test_killed_driver_resumes_without_recomputing(sequential, copc_scene, tmp_p
     resumed = {f"tile_{t['index']:04d}" for t in info["tiles"] if t.get("resumed")}
     assert {name.split("-")[0] for name in finished} <= resumed
     _same_output(sequential, out)
+
+
+def test_points_beyond_wrong_header_bounds_are_kept(tiny_scene, tmp_path):
+    import struct
+
+    from dvf_geo.io import write_points
+
+    src = read_points(tiny_scene / "source.laz")
+    path = write_points(tmp_path / "source.las", src)
+    with open(path, "r+b") as fh:               # a writer that left the header's max x short
+        fh.seek(179)
+        max_x = struct.unpack("<d", fh.read(8))[0]
+        fh.seek(179)
+        fh.write(struct.pack("<d", max_x - 5.0))
+    assert EpochFile.open(path).hi[0] == max_x - 5.0
+    info = run(path, tiny_scene / "target.laz", tmp_path / "o", CFG)
+    assert info["counts"]["source_points"] == len(src) and info["counts"]["tiles"] >= 3

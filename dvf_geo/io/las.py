@@ -105,6 +105,10 @@ def _concat(records: list, header: laspy.LasHeader) -> laspy.ScaleAwarePointReco
 def _read_copc(path: Path, header: laspy.LasHeader, crs: CRS | None,
                bounds: tuple[np.ndarray, np.ndarray]) -> PointCloud:
     lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
+    # the octree cannot be asked for infinite bounds: its own box holds every point
+    k = len(lo)
+    lo = np.where(np.isfinite(lo), lo, np.asarray(header.mins)[:k] - 1.0)
+    hi = np.where(np.isfinite(hi), hi, np.asarray(header.maxs)[:k] + 1.0)
     with laspy.CopcReader.open(str(path)) as copc:
         points = copc.query(bounds=laspy.Bounds(mins=lo, maxs=hi))
     # The octree returns whole nodes: crop to the exact bounds.
