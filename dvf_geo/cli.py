@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import sys
 import warnings
 from functools import wraps
@@ -71,11 +72,18 @@ class _Workers(click.ParamType):
 # ---------------------------------------------------------------- the group
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 class _Group(click.Group):
     """Turns dvf-geo errors into one line on stderr and a non-zero exit."""
 
     def invoke(self, ctx):
         debug = bool(os.environ.get("DVFGEO_DEBUG"))
+        # SIGTERM (the QGIS plugin's Cancel, a batch system) unwinds like Ctrl-C, so local
+        # Dask workers are shut down and temporary files removed
+        signal.signal(signal.SIGTERM, _interrupt)
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("default")

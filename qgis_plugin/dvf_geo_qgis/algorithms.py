@@ -9,6 +9,7 @@ from qgis.core import (
     Qgis,
     QgsProcessingAlgorithm,
     QgsProcessingContext,
+    QgsProcessingException,
     QgsProcessingOutputFile,
     QgsProcessingOutputFolder,
     QgsProcessingOutputHtml,
@@ -19,6 +20,7 @@ from qgis.core import (
     QgsProcessingParameterFile,
     QgsProcessingParameterFolderDestination,
     QgsProcessingParameterNumber,
+    QgsProcessingParameterPointCloudLayer,
     QgsProcessingParameterString,
     QgsVectorLayer,
 )
@@ -117,8 +119,26 @@ class DvfGeoAlgorithm(QgsProcessingAlgorithm):
         return value.strip() if value and value.strip() else None
 
 
+POINT_CLOUD_SUFFIXES = (".las", ".laz", ".ply")
+
+
+def cloud_file(file_value, layer, label):
+    """The point cloud file of an epoch: the file given, else the file behind the layer."""
+    if file_value:
+        return file_value
+    if layer is None:
+        raise QgsProcessingException(f"{label}: give a point cloud file or a point cloud layer")
+    source = layer.source().split("|")[0]
+    if not (os.path.isfile(source) and source.lower().endswith(POINT_CLOUD_SUFFIXES)):
+        raise QgsProcessingException(
+            f"{label}: the layer '{layer.name()}' is not backed by a LAS, LAZ, COPC or PLY file "
+            f"({source})")
+    return source
+
+
 class EstimateAlgorithm(DvfGeoAlgorithm):
     SOURCE, TARGET = "SOURCE", "TARGET"
+    SOURCE_LAYER, TARGET_LAYER = "SOURCE_LAYER", "TARGET_LAYER"
     SOURCE_IMAGES, SOURCE_CAMERAS = "SOURCE_IMAGES", "SOURCE_CAMERAS"
     TARGET_IMAGES, TARGET_CAMERAS = "TARGET_IMAGES", "TARGET_CAMERAS"
     MODE, MAX_DISPLACEMENT, CONFIG = "MODE", "MAX_DISPLACEMENT", "CONFIG"
@@ -136,7 +156,8 @@ class EstimateAlgorithm(DvfGeoAlgorithm):
         return self.tr(
             "Estimates the dense 3D displacement field from the epoch 1 (source) point cloud to "
             "the epoch 2 (target) one with dvf-geo (runs the dvfgeo command line).\n\n"
-            "Point clouds: LAS, LAZ, COPC or PLY files in a projected CRS.\n"
+            "Point clouds: LAS, LAZ, COPC or PLY files in a projected CRS, or point cloud "
+            "layers backed by such files (QGIS builds with PDAL).\n"
             "Images (optional): for each epoch a folder of camera images and a folder with the "
             "COLMAP text model (cameras.txt, images.txt) of those images.\n"
             "Mode: auto (fusion when images are given, else 3d), fusion (point descriptors and "
@@ -153,12 +174,14 @@ class EstimateAlgorithm(DvfGeoAlgorithm):
 
     def initAlgorithm(self, config=None):
         pc_filter = self.tr("Point clouds (*.las *.laz *.copc.laz *.ply);;All files (*.*)")
-        self.addParameter(QgsProcessingParameterFile(
-            self.SOURCE, self.tr("Epoch 1 (source) point cloud"), behavior=FILE_BEHAVIOR,
-            fileFilter=pc_filter))
-        self.addParameter(QgsProcessingParameterFile(
-            self.TARGET, self.tr("Epoch 2 (target) point cloud"), behavior=FILE_BEHAVIOR,
-            fileFilter=pc_filter))
+        for file_name, layer_name, epoch in ((self.SOURCE, self.SOURCE_LAYER, "Epoch 1 (source)"),
+                                             (self.TARGET, self.TARGET_LAYER, "Epoch 2 (target)")):
+            self.addParameter(QgsProcessingParameterFile(
+                file_name, self.tr(f"{epoch} point cloud file"), behavior=FILE_BEHAVIOR,
+                fileFilter=pc_filter, optional=True))
+            self.addParameter(QgsProcessingParameterPointCloudLayer(
+                layer_name, self.tr(f"{epoch} point cloud layer (if no file is given)"),
+                optional=True))
         for name, label in ((self.SOURCE_IMAGES, "Epoch 1 image folder"),
                             (self.SOURCE_CAMERAS, "Epoch 1 camera model folder (COLMAP text)"),
                             (self.TARGET_IMAGES, "Epoch 2 image folder"),
@@ -191,8 +214,11 @@ class EstimateAlgorithm(DvfGeoAlgorithm):
 
     def processAlgorithm(self, parameters, context, feedback):
         out = self.parameterAsString(parameters, self.OUTPUT, context)
-        args = ["run", "--source", self.parameterAsFile(parameters, self.SOURCE, context),
-                "--target", self.parameterAsFile(parameters, self.TARGET, context), "--out", out]
+        clouds = [cloud_file(self._optional_path(parameters, f, context),
+                             self.parameterAsPointCloudLayer(parameters, lay, context), label)
+                  for f, lay, label in ((self.SOURCE, self.SOURCE_LAYER, "Epoch 1"),
+                                        (self.TARGET, self.TARGET_LAYER, "Epoch 2"))]
+        args = ["run", "--source", clouds[0], "--target", clouds[1], "--out", out]
         mode = self.MODES[self.parameterAsEnum(parameters, self.MODE, context)]
         if mode != "auto":
             args += ["--mode", mode]

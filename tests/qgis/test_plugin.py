@@ -290,3 +290,27 @@ def test_plugin_zip_installs(tmp_path):
     res = subprocess.run([sys.executable, "-c", code, str(tmp_path / "plugins")], check=False,
                          env=env, capture_output=True, text=True, timeout=60)
     assert res.returncode == 0 and "ok" in res.stdout, res.stderr
+
+
+def test_point_cloud_inputs_from_files_or_layers(plugin, scene, tmp_path):
+    """An epoch is a file or a point cloud layer backed by one (Debian's QGIS 3.22 has no
+    PDAL provider to make such a layer, so the layer side is checked on a stand-in)."""
+    from dvf_geo_qgis.algorithms import cloud_file
+
+    class Layer:
+        def __init__(self, source):
+            self._source = source
+
+        def source(self):
+            return self._source
+
+        def name(self):
+            return "epoch"
+
+    assert cloud_file("a.laz", None, "Epoch 1") == "a.laz"
+    assert cloud_file(None, Layer(scene["SOURCE"]), "Epoch 1") == scene["SOURCE"]
+    with pytest.raises(QgsProcessingException, match="not backed by a LAS"):
+        cloud_file(None, Layer(str(tmp_path / "ept.json")), "Epoch 1")
+    with pytest.raises(QgsProcessingException, match="give a point cloud file or a point"):
+        processing.run("dvfgeo:estimate", {"TARGET": scene["TARGET"], "MODE": 2,
+                                           "REPORT": False, "OUTPUT": str(tmp_path / "o")})
