@@ -214,7 +214,7 @@ def compare(dvf, stations, out, radius, columns, stations_crs, station_radius, o
 @click.option("--worker-memory", default="auto", show_default=True, metavar="SIZE",
               help="Memory limit of each local worker (e.g. 4GB; auto: RAM / workers).")
 @click.option("--copc", is_flag=True, help="Also write displacements.copc.laz, a COPC copy "
-              "of the field (built in memory, about 300 bytes per point).")
+              "of the field (streamed from displacements.laz).")
 @max_displacement_option
 @overwrite_option
 @progress_options
@@ -248,8 +248,8 @@ def run(source, target, out, mode, source_images, source_cameras, target_images,
 def prepare(source, out, overwrite, progress, quiet):
     """Convert a LAS/LAZ/PLY file to COPC (OUT.copc.laz) for bounded reads per tile.
 
-    The conversion holds the cloud in memory once (about 300 bytes per point); for epochs
-    beyond this machine's memory use PDAL's tile pipeline (pdal_pipelines/tile.json).
+    LAS/LAZ files are streamed (memory: about 2M points at a time, whatever the file's size);
+    PLY files are read whole. Every dimension is kept, extra-bytes dimensions included.
     """
     from .io.copc import prepare_copc
 

@@ -112,8 +112,8 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
         ``worker_memory``) or on the Dask scheduler at ``scheduler``; in this process
         when both are None.
     copc
-        Also write ``displacements.copc.laz`` (a COPC copy of the field, built in memory:
-        about 300 bytes per point).
+        Also write ``displacements.copc.laz``, a COPC copy of the field (streamed from
+        ``displacements.laz``).
 
     Returns
     -------

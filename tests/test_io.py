@@ -127,6 +127,29 @@ def test_copc_keeps_extra_dimensions(tmp_path):
     assert copclib.FileReader(str(path)).copc_config.las_header.point_count == len(cloud)
 
 
+def test_streamed_copc_conversion_keeps_every_point(tmp_path):
+    import copclib
+
+    from dvf_geo.io.copc import convert_to_copc
+
+    cloud = _lv95_cloud(30_000, seed=3)
+    src = write_points(tmp_path / "in.laz", cloud, {"DVFLevel": np.ones(len(cloud), np.uint8)})
+    n = convert_to_copc(src, tmp_path / "out.copc.laz", leaf_points=2000, part_points=4000)
+    a, b = read_points(src), read_points(tmp_path / "out.copc.laz")
+    assert n == len(a) == len(b)
+    oa, ob = np.lexsort(a.xyz.T), np.lexsort(b.xyz.T)
+    np.testing.assert_array_equal(a.xyz[oa], b.xyz[ob])
+    np.testing.assert_array_equal(a.dims["DVFLevel"][oa], b.dims["DVFLevel"][ob])
+    np.testing.assert_allclose(a.rgb[oa], b.rgb[ob])
+    reader = copclib.FileReader(str(tmp_path / "out.copc.laz"))
+    assert sum(node.point_count for node in reader.GetAllNodes()) == len(a)
+    lo = a.xyz.min(axis=0) + 40
+    box = (lo, lo + [120, 120, 1e4])
+    inside = np.all((a.xyz >= box[0]) & (a.xyz <= box[1]), axis=1)
+    assert len(read_points(tmp_path / "out.copc.laz", bounds=box)) == inside.sum() > 0
+    assert not list(tmp_path.glob(".*parts"))    # temporary parts removed
+
+
 def test_ascii_ply(tmp_path):
     path = tmp_path / "a.ply"
     path.write_text("ply\nformat ascii 1.0\ncomment crs EPSG:2056\nelement vertex 2\n"
