@@ -36,6 +36,9 @@ def plugin(qgis_app, qgis_processing, qgis_iface):
     qgis_iface.removeToolBarIcon = qgis_iface.toolbar.remove
     qgis_iface.addPluginToMenu = lambda menu, action: qgis_iface.menus.append((menu, action))
     qgis_iface.removePluginMenu = lambda menu, action: qgis_iface.menus.remove((menu, action))
+    from qgis.gui import QgsBrowserGuiModel        # Processing's dialogs need a real one
+    browser = QgsBrowserGuiModel()
+    qgis_iface.browserModel = lambda: browser
     plug = dvf_geo_qgis.classFactory(qgis_iface)
     plug.initGui()
     plug.stub_iface = qgis_iface
@@ -223,11 +226,15 @@ def test_action_opens_estimate_dialog(plugin):
 
     seen = {}
 
+    from processing.gui.AlgorithmDialog import AlgorithmDialog
+
     def inspect_and_close():
-        dialog = QApplication.activeModalWidget()
-        if dialog is None:                     # not shown yet: look again
+        shown = [w for w in QApplication.allWidgets()
+                 if isinstance(w, AlgorithmDialog) and w.isVisible()]
+        if not shown:                          # not shown yet: look again
             QTimer.singleShot(100, inspect_and_close)
             return
+        dialog = shown[0]
         seen["algorithm"] = dialog.algorithm().id()
         seen["title"] = dialog.windowTitle()
         seen["parent"] = dialog.parent()
