@@ -97,7 +97,7 @@ def plan(source: EpochFile, target: EpochFile, cfg: RunConfig, mode: str,
     """The tile tasks of a run (one counting pass over each epoch)."""
     lo, hi = np.minimum(source.lo, target.lo), np.maximum(source.hi, target.hi)
     grid = CountGrid.covering(lo, hi)
-    counts = [e.count_grid(grid.axes, grid.lo, grid.cell, grid.shape) for e in (source, target)]
+    counts = [e.count_grid(grid) for e in (source, target)]
     tiles = plan_from_counts(grid, *counts, cfg.tiling.max_points_per_tile)
     return [TileTask(t, source, target, cfg, mode, images, str(work), fp) for t in tiles]
 

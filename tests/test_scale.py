@@ -66,7 +66,7 @@ def test_epoch_file_counts_and_bounded_reads(copc_scene, tiny_scene):
         copc_scene / "source.copc.laz")
     assert copc.copc and not laz.copc and laz.count == copc.count
     grid = CountGrid.covering(laz.lo, laz.hi, cells=64)
-    counts = [e.count_grid(grid.axes, grid.lo, grid.cell, grid.shape) for e in (laz, copc)]
+    counts = [e.count_grid(grid) for e in (laz, copc)]
     np.testing.assert_array_equal(counts[0], counts[1])
     assert counts[0].sum() == laz.count
     box = (laz.lo + 10, laz.lo + [30, 25, 1e3])

@@ -168,16 +168,15 @@ def convert_to_copc(source: str | os.PathLike, path: str | os.PathLike,
     import copclib
 
     from .las import _CHUNK, _crs_of, _header, _record, _to_cloud
+    from .stream import EpochFile
 
     source, path = Path(source), Path(path)
     progress = progress or (lambda s, f: None)
-    sel = laspy.DecompressionSelection.XY_RETURNS_CHANNEL | laspy.DecompressionSelection.Z
+    epoch = EpochFile.open(source)
+    n = epoch.count
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
-    with laspy.open(source, decompression_selection=sel) as reader:     # exact bounds
-        n = int(reader.header.point_count)
-        for chunk in reader.chunk_iterator(_CHUNK):
-            xyz = np.column_stack([np.asarray(chunk.x), np.asarray(chunk.y), np.asarray(chunk.z)])
-            lo, hi = np.minimum(lo, xyz.min(axis=0)), np.maximum(hi, xyz.max(axis=0))
+    for xyz in epoch.xyz_chunks():                                     # exact bounds
+        lo, hi = np.minimum(lo, xyz.min(axis=0)), np.maximum(hi, xyz.max(axis=0))
     if n == 0:
         raise PointCloudError("cannot write an empty COPC file", source)
     depth0 = 0

@@ -100,7 +100,7 @@ class EpochFile:
             return read_points(self.path, bounds)
         return read_las(self.path, bounds)
 
-    def _xyz_chunks(self):
+    def xyz_chunks(self):
         """Coordinates in chunks, decompressing only the coordinate fields where possible."""
         if self.path.suffix.lower() == ".ply":
             yield self.read().xyz
@@ -116,25 +116,17 @@ class EpochFile:
             raise PointCloudError(f"not a readable LAS/LAZ file ({_short(exc)})",
                                   self.path) from None
 
-    def count_grid(self, axes: tuple[int, int], lo: np.ndarray, cell: np.ndarray,
-                   shape: tuple[int, int]) -> np.ndarray:
-        """Points per cell of a grid in the plane of ``axes`` (one streaming pass).
-
-        Cells are ``cell`` wide from ``lo``; points outside fall in the border cells.
-        """
-        counts = np.zeros(shape, np.int64)
-        for xyz in self._xyz_chunks():
-            c = np.floor((xyz[:, list(axes)] - lo) / cell).astype(np.int64)
-            c = np.clip(c, 0, np.asarray(shape) - 1)
-            counts += np.bincount(c[:, 0] * shape[1] + c[:, 1],
-                                  minlength=shape[0] * shape[1]).reshape(shape)
-        return counts
+    def count_grid(self, grid) -> np.ndarray:
+        """Points per cell of ``grid`` (a :class:`dvf_geo.tiling.CountGrid`), in one
+        streaming pass."""
+        return sum((grid.count(xyz) for xyz in self.xyz_chunks()),
+                   np.zeros(grid.shape, np.int64))
 
     def sample(self, n: int) -> np.ndarray:
         """About ``n`` coordinates spread over the whole epoch (every k-th point)."""
         step = max(1, self.count // max(n, 1))
         out, seen = [], 0
-        for xyz in self._xyz_chunks():
+        for xyz in self.xyz_chunks():
             first = (-seen) % step
             out.append(xyz[first::step])
             seen += len(xyz)
