@@ -21,15 +21,15 @@ OnDone = Callable[[TileTask, dict], None]
 class TileProgress:
     """Counts tiles done, running and failed, and estimates the time left."""
 
-    def __init__(self, total: int, parallel: int, progress, log) -> None:
+    def __init__(self, total: int, parallel: int, progress) -> None:
         self.total, self.parallel = total, max(1, parallel)
-        self.progress, self.log = progress, log
-        self.done = self.failed = self.resumed = 0
+        self.progress = progress
+        self.done = self.failed = 0
         self.durations: list[float] = []
 
     def text(self) -> str:
-        running = min(self.parallel, self.total - self.done - self.failed)
         left = self.total - self.done - self.failed
+        running = min(self.parallel, left)
         eta = ""
         if self.durations and left:
             per = float(np.mean(self.durations)) / self.parallel
@@ -42,7 +42,6 @@ class TileProgress:
             self.failed += 1
         else:
             self.done += 1
-            self.resumed += bool(rec.get("resumed"))
             if seconds is not None and not rec.get("resumed"):
                 self.durations.append(seconds)
         self.progress(self.text(), (self.done + self.failed) / max(self.total, 1))
@@ -113,7 +112,7 @@ def execute(tasks: list[TileTask], on_done: OnDone, progress=None, log=print,
     """
     progress = progress or (lambda s, f: None)
     todo = []
-    tracker = TileProgress(len(tasks), workers or 1, progress, log)
+    tracker = TileProgress(len(tasks), workers or 1, progress)
     for task in tasks:
         rec = stored_record(task)
         if rec is None:

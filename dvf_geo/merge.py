@@ -8,6 +8,7 @@ output holds every source point once, tile after tile.
 
 from __future__ import annotations
 
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +40,7 @@ def _empty(n: int) -> dict[str, np.ndarray]:
             "inliers": np.full(n, np.nan), "image": np.zeros(n, np.uint8)}
 
 
-def coverage_resolution(tasks: list[TileTask], records: dict[int, dict]) -> float | None:
+def coverage_resolution(records: dict[int, dict]) -> float | None:
     """The mean scan resolution of the source: the tiles' values weighted by core points."""
     res = [(r["resolution"], r["core_points"]) for r in records.values()
            if r.get("status") == "done" and r.get("resolution")]
@@ -72,13 +73,13 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
     """
     progress = progress or (lambda s, f: None)
     estimated = sum(r.get("estimated", 0) for r in records.values()) or 1
-    res = coverage_resolution(tasks, records)
+    res = coverage_resolution(records)
     origin = tasks[0].source.lo
     layers = FieldLayers(tasks[0].source.crs)
     n_points, per_level = 0, np.zeros(4, np.int64)
     keys_all, keys_valid = [], []
     writer = None
-    try:
+    with ExitStack() as stack:             # the LAZ is renamed into place only if all went well
         for k, task in enumerate(tasks):
             progress(f"merge: tile {k + 1}/{len(tasks)}", k / len(tasks))
             ctx, core = read_core(task)
@@ -94,8 +95,9 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
             extra["DVFTile"] = np.full(len(cloud), task.tile.index, np.int32)
             if writer is None:
                 types = {k2: v.dtype for k2, v in dims.items()} | EXTRA_DIMS
-                writer = LasStreamWriter(out / "displacements.laz", cloud.subset(slice(0, 0)),
-                                         types, {**DVF_DESCRIPTIONS, **EXTRA_DESCRIPTIONS})
+                writer = stack.enter_context(LasStreamWriter(
+                    out / "displacements.laz", cloud.subset(slice(0, 0)), types,
+                    {**DVF_DESCRIPTIONS, **EXTRA_DESCRIPTIONS}))
             writer.write(cloud, dims | extra)
             level = dims["DVFLevel"]
             est = int((level > 0).sum())
@@ -109,11 +111,6 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
                 keys = voxel_keys(cloud.xyz, res, origin)
                 keys_all.append(np.unique(keys))
                 keys_valid.append(np.unique(keys[level > 0]))
-    except BaseException as exc:
-        if writer is not None:
-            writer.__exit__(type(exc), exc, exc.__traceback__)
-        raise
-    writer.__exit__(None, None, None)
     progress("merge: GeoPackage", 0.99)
     gpkg = layers.write(out / "displacements.gpkg")
     union = lambda parts: len(np.unique(np.concatenate(parts))) if parts else 0  # noqa: E731

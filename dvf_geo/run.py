@@ -181,9 +181,7 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
     tiles = [{**t.tile.to_dict(), **records[t.tile.index]} for t in tasks]
     gpkg = counts.pop("gpkg")
     info = {
-        "dvf_geo": __version__, "method": method, "mode": mode, "images": image_record,
-        "inputs": {"source": str(source), "target": str(target)},
-        "config": cfg.to_dict(), "versions": versions(), "timings_s": timer.to_dict(),
+        **_header(source, target, cfg, method, mode, image_record, timer),
         "execution": execution,
         "counts": {"source_points": counts["source_points"], "target_points": tgt.count,
                    "estimated_points": counts["estimated_points"],
@@ -197,6 +195,14 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
     write_json(out / "run.json", info)
     progress("done", 1.0)
     return info
+
+
+def _header(source, target, cfg: RunConfig, method: str, mode: str | None, images: dict,
+            timer: Timer) -> dict:
+    """What every run.json starts with: versions, method, inputs, configuration, timings."""
+    return {"dvf_geo": __version__, "method": method, "mode": mode, "images": images,
+            "inputs": {"source": str(source), "target": str(target)},
+            "config": cfg.to_dict(), "versions": versions(), "timings_s": timer.to_dict()}
 
 
 def _gpkg_record(gpkg: dict) -> dict:
@@ -223,9 +229,7 @@ def _run_baseline(source, target, out, cfg: RunConfig, method: str, overwrite: b
     res = mean_resolution(src.xyz, 200_000)
     valid = level > 0
     info = {
-        "dvf_geo": __version__, "method": method, "mode": None, "images": {},
-        "inputs": {"source": str(source), "target": str(target)},
-        "config": cfg.to_dict(), "versions": versions(), "timings_s": timer.to_dict(),
+        **_header(source, target, cfg, method, None, {}, timer),
         "counts": {"source_points": len(src), "target_points": len(tgt),
                    "estimated_points": int(valid.sum()),
                    "per_level": {str(k): int((level == k).sum()) for k in (1, 2, 3)}},
