@@ -30,8 +30,12 @@ class TilingConfig:
     """Recursive bisection of the epochs into tile pairs."""
 
     max_points_per_tile: int = 1_000_000
-    #: Growth of each tile's context beyond its core (m); None: the maximum displacement.
+    #: Growth of each tile's target context beyond its core (m); None: the maximum
+    #: displacement.
     margin: float | None = None
+    #: Growth of the source context (m; at most ``margin``): it completes the patches
+    #: that cross the core's edge; None: ``margin``. Smaller is faster, but cuts patches.
+    source_margin: float | None = None
 
 
 @dataclass
@@ -66,6 +70,8 @@ class PartitionConfig:
     min_patch_points: int = 10
     #: Cut-pursuit iterations per level (level 1 needs the most to converge).
     iterations: tuple[int, int, int] = (15, 10, 10)
+    #: Partition-and-update iterations of each cut-pursuit split step (``split_iter_num``).
+    split_iterations: int = 2
 
 
 @dataclass
@@ -76,7 +82,7 @@ class DescriptorConfig:
     name: str = "fpfh"
     normal_radius_factor: float = 2.5
     feature_radius_factor: float = 6.0
-    max_nn: int = 100
+    max_nn: int = 50
     #: Descriptors are computed on keypoints: a voxel grid of this many voxels.
     keypoint_factor: float = 2.5
     #: Checkpoint file of a learned descriptor.
@@ -125,7 +131,7 @@ class FineConfig:
     ransac_iterations: int = 256
     #: RANSAC inlier distance as a multiple of the voxel size.
     ransac_threshold_factor: float = 3.0
-    icp_iterations: int = 10
+    icp_iterations: int = 6
     #: "point_to_plane" (target normals; converges in a few iterations on natural surfaces,
     #: see BENCHMARKS.md) or "point_to_point" (the paper's).
     icp: str = "point_to_plane"
@@ -150,7 +156,7 @@ class FineConfig:
     #: Points per patch used to score hypotheses.
     score_points: int = 24
     #: Rounds of propagating motions to adjacent patches.
-    propagation_rounds: int = 4
+    propagation_rounds: int = 2
     #: After level integration, let voxels near motion boundaries take the best-fitting
     #: motion among their neighbours' (see :func:`dvf_geo.integrate.local_motion_selection`).
     local_selection: bool = True
@@ -258,9 +264,15 @@ class RunConfig:
 
     @property
     def margin(self) -> float:
-        """Tile context margin in metres."""
+        """Tile target context margin in metres."""
         m = self.tiling.margin
         return self.max_displacement if m is None else m
+
+    @property
+    def source_margin(self) -> float:
+        """Tile source context margin in metres."""
+        m = self.tiling.source_margin
+        return self.margin if m is None else min(m, self.margin)
 
 
 def validate(cfg: RunConfig) -> None:
@@ -271,6 +283,8 @@ def validate(cfg: RunConfig) -> None:
         (len(cfg.levels) > 0 and set(cfg.levels) <= {1, 2, 3}, "levels must be among 1, 2, 3"),
         (cfg.tiling.max_points_per_tile >= 1000, "tiling.max_points_per_tile must be >= 1000"),
         (cfg.tiling.margin is None or cfg.tiling.margin >= 0, "tiling.margin must be >= 0"),
+        (cfg.tiling.source_margin is None or cfg.tiling.source_margin >= 0,
+         "tiling.source_margin must be >= 0"),
         (cfg.sampling.voxel_factor > 0, "sampling.voxel_factor must be > 0"),
         (len(cfg.partition.regularization) == 3 and min(cfg.partition.regularization) > 0,
          "partition.regularization needs three values > 0"),
@@ -289,6 +303,7 @@ def validate(cfg: RunConfig) -> None:
         (0 < cfg.fine.min_inlier_fraction <= 1, "fine.min_inlier_fraction must be in (0, 1]"),
         (cfg.fine.icp in ("point_to_point", "point_to_plane"),
          "fine.icp must be point_to_point or point_to_plane"),
+        (cfg.partition.split_iterations >= 1, "partition.split_iterations must be >= 1"),
         (cfg.images.per_tile >= 0, "images.per_tile must be >= 0"),
         (min(cfg.images.crop_size) >= 64, "images.crop_size must be at least 64 pixels"),
         (0 <= cfg.images.crop_overlap < 1, "images.crop_overlap must be in [0, 1)"),

@@ -164,12 +164,26 @@ def _coarse_pairs(cand, lab_s, lab_t, lifted: LiftedMatches | None, cfg: RunConf
     return key // nt, key % nt
 
 
+def _touching(labels: np.ndarray, focus: np.ndarray | None) -> np.ndarray:
+    """The labels with every patch that has no voxel in ``focus`` set to -1."""
+    if focus is None:
+        return labels
+    keep = np.zeros(int(labels.max()) + 2, bool)
+    keep[labels[focus] + 1] = True
+    keep[0] = False                                   # label -1
+    return np.where(keep[labels + 1], labels, -1)
+
+
 def _level(src: _Epoch, tgt: _Epoch, lev: int, matches: PointMatches, pm: _Matches,
-           tree: cKDTree, cfg: RunConfig, rng: np.random.Generator, stats: dict) -> dict:
-    """Estimate one rigid motion per source patch of one partition level."""
+           tree: cKDTree, cfg: RunConfig, rng: np.random.Generator, stats: dict,
+           focus: np.ndarray | None = None) -> dict:
+    """Estimate one rigid motion per source patch of one partition level.
+
+    Only the patches with a voxel in ``focus`` (default: all) are estimated.
+    """
     fc = cfg.fine
     v = src.ds.size
-    lab_s, lab_t = src.levels[lev], tgt.levels[lev]
+    lab_s, lab_t = _touching(src.levels[lev], focus), tgt.levels[lev]
     ns, nt, nv = int(lab_s.max() + 1), int(lab_t.max() + 1), len(src.ds)
     out = {"valid": np.zeros(nv, bool), "R": np.tile(np.eye(3), (nv, 1, 1)),
            "t": np.zeros((nv, 3)), "patch": lab_s, "madd": np.full(nv, np.nan),
@@ -371,7 +385,8 @@ def _image_matches(src: _Epoch, tgt: _Epoch, imagery: Imagery, origin: np.ndarra
 def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
                   src_grey: np.ndarray | None = None, tgt_grey: np.ndarray | None = None,
                   timer: Timer | None = None, progress=silent, imagery: Imagery | None = None,
-                  mode: str = "3d", origin: np.ndarray | None = None) -> TileEstimate:
+                  mode: str = "3d", origin: np.ndarray | None = None,
+                  core: np.ndarray | None = None) -> TileEstimate:
     """Estimate the displacement of every source point of a tile pair.
 
     Parameters
@@ -392,6 +407,10 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
         ``3d`` (point descriptors), ``2d`` (lifted image matches) or ``fusion`` (both).
     origin
         Local origin to subtract (default: the smallest source coordinates).
+    core
+        Indices of the source points whose motion is wanted (default: all); the others
+        (a tile's context) still shape the partition, but only patches that reach a core
+        point are estimated.
     """
     timer = timer or Timer()
     rng = np.random.default_rng(cfg.seed)
@@ -422,11 +441,16 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
         with timer.stage("image_matching"):
             lifted, stats["images"] = _image_matches(src, tgt, imagery, origin, tree, cfg)
     pm = _Matches(src, tgt, matches, lifted)
+    focus = None
+    if core is not None and len(core) < len(s_local):
+        focus = np.zeros(len(src.ds), bool)
+        focus[src.ds.point_voxel[core]] = True
     per_level = []
     for n, lev in enumerate(cfg.levels):
         progress(f"level {lev}", 0.5 + 0.45 * n / len(cfg.levels))
         with timer.stage(f"level{lev}"):
-            per_level.append(_level(src, tgt, lev - 1, matches, pm, tree, cfg, rng, stats))
+            per_level.append(_level(src, tgt, lev - 1, matches, pm, tree, cfg, rng, stats,
+                                    focus))
     chosen_v = integrate_levels([r["valid"] for r in per_level], tuple(cfg.levels))
     nv = len(src.ds)
     Rv, tv = np.tile(np.eye(3), (nv, 1, 1)), np.zeros((nv, 3))

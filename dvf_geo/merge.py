@@ -82,7 +82,7 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
     with ExitStack() as stack:             # the LAZ is renamed into place only if all went well
         for k, task in enumerate(tasks):
             progress(f"merge: tile {k + 1}/{len(tasks)}", k / len(tasks))
-            ctx, core = read_core(task)
+            ctx, core = read_core(task, margin=0.0)
             cloud = ctx.subset(core)
             if res is None and len(cloud) > 1:
                 res = mean_resolution(cloud.xyz, 100_000)

@@ -86,7 +86,7 @@ def _graph(neighbours: np.ndarray, distances: np.ndarray, k_graph: int, n: int):
 
 def _cut(values: np.ndarray, a: np.ndarray, b: np.ndarray, w: np.ndarray,
          vertex_weights: np.ndarray, reg: float, min_weight: float, iterations: int,
-         threads: int) -> np.ndarray:
+         threads: int, split_iterations: int = 2) -> np.ndarray:
     """Cut pursuit on a graph; returns the component of each vertex."""
     from pycut_pursuit.cp_d0_dist import cp_d0_dist
 
@@ -99,7 +99,8 @@ def _cut(values: np.ndarray, a: np.ndarray, b: np.ndarray, w: np.ndarray,
         values.shape[1], y, first_edge, b.astype(np.uint32),
         edge_weights=(w * reg).astype(np.float32),
         vert_weights=vertex_weights.astype(np.float32),
-        min_comp_weight=float(min_weight), cp_it_max=iterations, verbose=False,
+        min_comp_weight=float(min_weight), cp_it_max=iterations, split_iter_num=split_iterations,
+        verbose=False,
         max_num_threads=threads, balance_parallel_split=True)
     return np.asarray(comp, dtype=np.int64)
 
@@ -174,7 +175,8 @@ def partition(xyz: np.ndarray, voxel: float, cfg: PartitionConfig,
         else:
             vals, current = np.hstack([base, sw * pos]), np.arange(n)
             va, vb, vw, vweights = a, b, w, weights
-        comp = _cut(vals, va, vb, vw, vweights, reg, min_w, cfg.iterations[level], threads)
+        comp = _cut(vals, va, vb, vw, vweights, reg, min_w, cfg.iterations[level], threads,
+                    cfg.split_iterations)
         point_label = comp[current]
         levels.append(_relabel_small(point_label, weights, cfg.min_patch_points))
         if cfg.nested:

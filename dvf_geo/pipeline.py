@@ -61,18 +61,20 @@ class TileTask:
         return Path(self.work) / f"tile_{self.tile.index:04d}-{self.fingerprint}.npz"
 
 
-def context_bounds(task: TileTask) -> tuple[np.ndarray, np.ndarray]:
-    """3-D box of the tile's context: the core grown by the margin in the plane."""
-    t, m = task.tile, task.cfg.margin
+def context_bounds(task: TileTask, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """3-D box of the tile's core grown by ``margin`` in the plane."""
+    t = task.tile
     lo, hi = np.full(3, -np.inf), np.full(3, np.inf)
     for k, ax in enumerate(t.axes):
-        lo[ax], hi[ax] = t.lo[k] - m, t.hi[k] + m
+        lo[ax], hi[ax] = t.lo[k] - margin, t.hi[k] + margin
     return lo, hi
 
 
-def read_core(task: TileTask) -> tuple[PointCloud, np.ndarray]:
-    """The source context of a tile and the positions of its core points in it."""
-    ctx = task.source.read(context_bounds(task))
+def read_core(task: TileTask, margin: float | None = None) -> tuple[PointCloud, np.ndarray]:
+    """The source points of a tile within ``margin`` of its core (default: the source
+    context) and the positions of its core points among them."""
+    margin = task.cfg.source_margin if margin is None else margin
+    ctx = task.source.read(context_bounds(task, margin))
     return ctx, np.flatnonzero(task.tile.core_mask(ctx.xyz))
 
 
@@ -136,7 +138,7 @@ def run_task(task: TileTask, progress=None) -> dict:
     timer = Timer()
     with timer.stage("read"):
         src, core = read_core(task)
-        tgt = task.target.read(context_bounds(task))
+        tgt = task.target.read(context_bounds(task, task.cfg.margin))
     rec = {"status": "done", "core_points": int(len(core)), "source_context": len(src),
            "target_context": len(tgt), "worker_pid": os.getpid()}
     if len(core) == 0:
@@ -147,7 +149,8 @@ def run_task(task: TileTask, progress=None) -> dict:
     data: dict = {}
     if rec["status"] == "done":
         est = estimate_tile(src.xyz, tgt.xyz, task.cfg, src.grey, tgt.grey, timer,
-                            progress or (lambda s, f: None), _imagery(task), task.mode)
+                            progress or (lambda s, f: None), _imagery(task), task.mode,
+                            core=core)
         data = {f: getattr(est, f)[core] for f in FIELDS}
         rec |= {"estimated": int((est.level[core] > 0).sum()), "resolution": est.resolution,
                 "stats": est.stats}

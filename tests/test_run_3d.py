@@ -48,6 +48,38 @@ def test_tiled_run_matches_and_resumes(tiny_scene, tmp_path):
     np.testing.assert_array_equal(d, d2)
 
 
+def test_only_patches_reaching_the_core_are_estimated(tiny_scene):
+    from dvf_geo.engine import estimate_tile
+    from dvf_geo.io import read_points
+
+    src = read_points(tiny_scene / "source.laz").xyz
+    tgt = read_points(tiny_scene / "target.laz").xyz
+    cfg = RunConfig(max_displacement=5.0)
+    core = np.flatnonzero(src[:, 0] < np.quantile(src[:, 0], 0.3))
+    full = estimate_tile(src, tgt, cfg)
+    part = estimate_tile(src, tgt, cfg, core=core)
+    outside = np.ones(len(src), bool)
+    outside[core] = False
+    # beyond the core, only the patches that reach into it are estimated ...
+    assert (part.level[outside] > 0).mean() < 0.6 * (full.level[outside] > 0).mean()
+    # ... and the core is estimated about as fully as without the restriction
+    assert (part.level[core] > 0).mean() > 0.95 * (full.level[core] > 0).mean()
+
+
+def test_source_margin_narrows_the_source_context(tiny_scene, tmp_path):
+    cfg = RunConfig(tiling=TilingConfig(max_points_per_tile=8_000, source_margin=1.0),
+                    max_displacement=5.0)
+    info = run(tiny_scene / "source.laz", tiny_scene / "target.laz", tmp_path / "m", cfg)
+    wide = run(tiny_scene / "source.laz", tiny_scene / "target.laz", tmp_path / "w",
+               RunConfig(tiling=TilingConfig(max_points_per_tile=8_000), max_displacement=5.0))
+    for a, b in zip(info["tiles"], wide["tiles"]):
+        assert a["core_points"] == b["core_points"] and a["target_context"] == b["target_context"]
+        assert a["source_context"] <= b["source_context"]
+    assert sum(t["source_context"] for t in info["tiles"]) < \
+        sum(t["source_context"] for t in wide["tiles"])
+    assert info["counts"]["source_points"] == wide["counts"]["source_points"]
+
+
 def test_real_tls_scan_with_a_known_motion(tmp_path):
     """A real Riegl scan split into two samplings, one part moved rigidly."""
     from conftest import shared
