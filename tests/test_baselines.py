@@ -39,6 +39,16 @@ def test_m3c2_matches_pdal_and_cloudcompare_at_103_cores():
     assert np.median(np.abs(d2[ok] - cc[ok, 24])) < 0.05
 
 
+def test_m3c2_reproduces_pdals_unit_test_at_3_cores():
+    """PDAL's M3C2FilterTest: a cylinder shorter (half length 2.76) than its radius (10.49)."""
+    a, b, _, _ = _autzen()
+    cores = np.loadtxt(shared("autzen-bmx", "autzen-bmx-cores.txt"), delimiter=",", skiprows=1)
+    _, d = m3c2_displacements(a.xyz, b.xyz, M3C2Config(normal_radius=5.24414,
+                                                       cyl_radius=10.4882815,
+                                                       cyl_halflen=2.763006), 10.0, cores=cores)
+    np.testing.assert_allclose(d, [1.396, 0.670, 1.246], atol=0.01)
+
+
 def test_m3c2_vector_is_distance_along_normal():
     a, b, cc, _ = _autzen()
     v, d = m3c2_displacements(a.xyz, b.xyz, M3C2Config(normal_radius=3.0, cyl_radius=3.0),

@@ -19,6 +19,21 @@ def _quiet_py4dgeo() -> None:
     log.propagate = True
 
 
+def _exact_cylinder(params) -> np.ndarray:
+    """Points of a cylinder of radius ``params.radius`` and half-length
+    ``params.max_distance`` about the core point (PDAL's and CloudCompare's cylinder).
+
+    py4dgeo's own finder lengthens a cylinder shorter than its radius to the radius.
+    """
+    r, h = params.radius, params.max_distance
+    core, axis = params.corepoint[0], params.cylinder_axis[0]
+    idx = params.epoch._radius_search(core, float(np.hypot(r, h)))
+    pts = params.epoch._cloud[idx]
+    along = (pts - core) @ axis
+    across2 = np.sum((pts - core) ** 2, axis=1) - along ** 2
+    return pts[(across2 <= r * r) & (np.abs(along) <= h)]
+
+
 def m3c2_displacements(source: np.ndarray, target: np.ndarray, cfg: M3C2Config,
                        max_displacement: float, cores: np.ndarray | None = None,
                        normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -56,9 +71,11 @@ def m3c2_displacements(source: np.ndarray, target: np.ndarray, cfg: M3C2Config,
                   registration_error=cfg.reg_error)
     if normals is not None:
         kwargs["corepoint_normals"] = np.ascontiguousarray(normals)
-        m = py4dgeo.M3C2(**kwargs)
     else:
-        m = py4dgeo.M3C2(normal_radii=(cfg.normal_radius,), **kwargs)
+        kwargs["normal_radii"] = (cfg.normal_radius,)
+    m = py4dgeo.M3C2(**kwargs)
+    if half < cfg.cyl_radius:        # a short cylinder: py4dgeo's finder would lengthen it
+        m.callback_workingset_finder = lambda: _exact_cylinder
     distances, _ = m.run()
     n = np.asarray(m.directions(), dtype=np.float64)
     if n.shape[0] == 1 and len(cores) > 1:
