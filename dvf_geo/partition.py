@@ -86,7 +86,7 @@ def _graph(neighbours: np.ndarray, distances: np.ndarray, k_graph: int, n: int):
 
 def _cut(values: np.ndarray, a: np.ndarray, b: np.ndarray, w: np.ndarray,
          vertex_weights: np.ndarray, reg: float, min_weight: float, iterations: int,
-         threads: int, split_iterations: int = 2) -> np.ndarray:
+         threads: int, split_iterations: int) -> np.ndarray:
     """Cut pursuit on a graph; returns the component of each vertex."""
     from pycut_pursuit.cp_d0_dist import cp_d0_dist
 

@@ -24,5 +24,7 @@ PY=.venv-qgis/bin/python
 export QT_QPA_PLATFORM=offscreen
 export XDG_RUNTIME_DIR=${XDG_RUNTIME_DIR:-$(mktemp -d)}
 "$PY" -c "import qgis.core" || { log "QGIS's Python bindings do not import in $PY"; exit 1; }
+# pytest-qgis keeps QGIS's settings in <rootdir>/.qgis-settings: start every run from fresh ones.
+rm -rf .qgis-settings
 # The engine is found by the plugin in <repo>/.venv/bin/dvfgeo (or $DVFGEO_EXECUTABLE / PATH).
 exec "$PY" -m pytest -q -p no:cacheprovider tests/qgis "$@"
