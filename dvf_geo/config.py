@@ -161,6 +161,13 @@ class FineConfig:
     #: motion among their neighbours' (see :func:`dvf_geo.integrate.local_motion_selection`).
     local_selection: bool = True
     local_selection_rounds: int = 2
+    #: Then cut new patches from the unexplained voxels (source voxels without an estimate,
+    #: target voxels no estimate explains), the connected components of voxels at most
+    #: ``residual_edge_factor`` voxels apart, and fit them too (moving boulders; see
+    #: :mod:`dvf_geo.residual`; 3d and fusion modes). Their estimates count as level 1 (the
+    #: finest patches).
+    unexplained_patches: bool = True
+    residual_edge_factor: float = 2.0
 
 
 @dataclass

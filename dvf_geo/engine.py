@@ -17,10 +17,11 @@ from .config import RunConfig
 from .descriptors import keypoints, make_descriptor
 from .fine import Anchors, ambiguity, apply, icp, ransac
 from .groups import argmin_by, rank_in_group
-from .integrate import integrate_levels, local_motion_selection
+from .integrate import integrate_levels, local_motion_selection, window_residual
 from .partition import partition
 from .progress import silent
 from .refine import madd, madd_accept
+from .residual import components, unexplained_target
 from .resolution import mean_resolution
 from .runinfo import Timer
 from .sampling import Downsampled, voxel_downsample
@@ -174,21 +175,25 @@ def _touching(labels: np.ndarray, focus: np.ndarray | None) -> np.ndarray:
     return np.where(keep[labels + 1], labels, -1)
 
 
-def _level(src: _Epoch, tgt: _Epoch, lev: int, matches: PointMatches, pm: _Matches,
-           tree: cKDTree, cfg: RunConfig, rng: np.random.Generator, stats: dict,
-           focus: np.ndarray | None = None) -> dict:
+def _level(src: _Epoch, tgt: _Epoch, lab_s: np.ndarray, lab_t: np.ndarray, name: str,
+           matches: PointMatches, pm: _Matches, tree: cKDTree, cfg: RunConfig,
+           rng: np.random.Generator, stats: dict, focus: np.ndarray | None = None,
+           refine: bool = True) -> dict:
     """Estimate one rigid motion per source patch of one partition level.
 
-    Only the patches with a voxel in ``focus`` (default: all) are estimated.
+    ``lab_s``, ``lab_t``: the patch of every source and target voxel (-1: none); ``name``
+    keys the level's statistics. Only the patches with a voxel in ``focus`` (default: all)
+    are estimated. ``refine``: MADD filters the patch matches (else RANSAC alone copes
+    with their wrong point matches).
     """
     fc = cfg.fine
     v = src.ds.size
-    lab_s, lab_t = _touching(src.levels[lev], focus), tgt.levels[lev]
+    lab_s = _touching(lab_s, focus)
     ns, nt, nv = int(lab_s.max() + 1), int(lab_t.max() + 1), len(src.ds)
     out = {"valid": np.zeros(nv, bool), "R": np.tile(np.eye(3), (nv, 1, 1)),
            "t": np.zeros((nv, 3)), "patch": lab_s, "madd": np.full(nv, np.nan),
            "rmse": np.full(nv, np.nan), "frac": np.zeros(nv), "anchored": np.zeros(nv, bool)}
-    st = stats.setdefault(f"level{lev + 1}", {"source_patches": ns})
+    st = stats.setdefault(name, {"source_patches": ns})
     if ns <= 0 or nt <= 0:
         return out
     cand = patch_candidates(lab_s, lab_t, src.ds.xyz, tgt.ds.xyz, src.kp, tgt.kp, src.feat,
@@ -204,7 +209,7 @@ def _level(src: _Epoch, tgt: _Epoch, lev: int, matches: PointMatches, pm: _Match
     enough = np.bincount(g, minlength=nc) >= fc.min_matches
     m_val = np.full(nc, np.nan)
     keep = enough
-    if cfg.refinement.enabled and len(g):
+    if refine and cfg.refinement.enabled and len(g):
         d1, d2 = cfg.refinement.deltas()
         m_val, ratio = madd(p, q, g, nc, d1, cfg.refinement.max_pairs, cfg.seed)
         keep = enough & madd_accept(m_val, ratio, d1, d2)
@@ -282,6 +287,52 @@ def _level(src: _Epoch, tgt: _Epoch, lev: int, matches: PointMatches, pm: _Match
     out["anchored"][vox] = anchored[lv]
     st["valid_patches"] = int(valid.sum())
     st["anchored_patches"] = int((valid & anchored).sum())
+    return out
+
+
+def _unexplained(src: _Epoch, tgt: _Epoch, estimated: np.ndarray, R: np.ndarray,
+                 t: np.ndarray, pm: _Matches, tree: cKDTree, cfg: RunConfig,
+                 rng: np.random.Generator, stats: dict, focus: np.ndarray | None) -> dict:
+    """Motions of the patches cut from what the levels leave unexplained.
+
+    Source voxels without an estimate and target voxels that no moved, estimated source
+    voxel explains are grouped into connected components, matched by point descriptors
+    among themselves and fitted like a level's patches (see :mod:`dvf_geo.residual`).
+    """
+    v, fc = src.ds.size, cfg.fine
+    edge, inl = fc.residual_edge_factor * v, fc.inlier_factor * v
+    # voxels without an estimate that fit the target where they are (the ground around a
+    # boulder, in patches the boulder spoilt) are not unexplained: no motion is needed
+    args = (src.ds.xyz, src.neighbours)
+    tgt_args = (tree, tgt.ds.xyz, tgt.normals, inl)
+    own = np.flatnonzero(estimated)
+    own = own[rng.random(len(own)) < 20_000 / max(len(own), 1)]
+    ref = np.median(window_residual(*args, own, R[own], t[own], *tgt_args)) if len(own) else 0
+    free = np.flatnonzero(~estimated)
+    still = window_residual(*args, free, np.tile(np.eye(3), (len(free), 1, 1)),
+                            np.zeros((len(free), 3)), *tgt_args) <= fc.max_rmse_ratio * ref
+    explained = estimated.copy()
+    explained[free[still]] = True
+    R, t = R.copy(), t.copy()
+    R[free[still]], t[free[still]] = np.eye(3), 0.0
+    lab_s = components(~explained, src.ds.xyz, src.neighbours, src.ds.counts, edge,
+                       cfg.partition.min_patch_points)
+    free_t = unexplained_target(src.ds.xyz, R, t, explained, tgt.ds.xyz, inl)
+    lab_t = components(free_t, tgt.ds.xyz, tgt.neighbours, tgt.ds.counts, edge,
+                       cfg.partition.min_patch_points)
+    ks, kt = src.kp[lab_s[src.kp] >= 0], tgt.kp[lab_t[tgt.kp] >= 0]
+    src_feat = src.feat[lab_s[src.kp] >= 0]
+    tgt_feat = tgt.feat[lab_t[tgt.kp] >= 0]
+    i, j, c = feature_matches(src.ds.xyz[ks], src_feat, tgt.ds.xyz[kt], tgt_feat,
+                              cfg.max_displacement, cfg.coarse.k_point_matches)
+    matches = PointMatches(ks[i], kt[j], c)
+    lifted = pm.lifted.subset(lab_s[pm.lifted.src] >= 0) if len(pm.lifted) else None
+    sub = _Matches(src, tgt, matches, lifted)
+    out = _level(src, tgt, lab_s, lab_t, "unexplained", matches, sub, tree, cfg, rng, stats,
+                 focus, refine=False)
+    stats["unexplained"].update({"source_voxels": int((lab_s >= 0).sum()),
+                                 "target_voxels": int((lab_t >= 0).sum()),
+                                 "point_matches": len(matches)})
     return out
 
 
@@ -449,8 +500,8 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
     for n, lev in enumerate(cfg.levels):
         progress(f"level {lev}", 0.5 + 0.45 * n / len(cfg.levels))
         with timer.stage(f"level{lev}"):
-            per_level.append(_level(src, tgt, lev - 1, matches, pm, tree, cfg, rng, stats,
-                                    focus))
+            per_level.append(_level(src, tgt, src.levels[lev - 1], tgt.levels[lev - 1],
+                                    f"level{lev}", matches, pm, tree, cfg, rng, stats, focus))
     chosen_v = integrate_levels([r["valid"] for r in per_level], tuple(cfg.levels))
     nv = len(src.ds)
     Rv, tv = np.tile(np.eye(3), (nv, 1, 1)), np.zeros((nv, 3))
@@ -481,6 +532,15 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
                 if not moved.any():
                     break
         stats["local_selection_changed"] = changed
+    if cfg.fine.unexplained_patches and len(src.kp) and len(tgt.kp):
+        with timer.stage("unexplained"):
+            r = _unexplained(src, tgt, chosen_v > 0, Rv, tv, pm, tree, cfg, rng, stats, focus)
+            sel = (chosen_v == 0) & r["valid"]
+            Rv[sel], tv[sel] = r["R"][sel], r["t"][sel]
+            patch_v[sel] = r["patch"][sel] + int(patch_v.max()) + 1
+            madd_v[sel], rmse_v[sel], frac_v[sel] = r["madd"][sel], r["rmse"][sel], r["frac"][sel]
+            anch_v[sel] = r["anchored"][sel]
+            chosen_v[sel] = cfg.levels[0]
     # every original point takes the motion of its voxel
     pv = src.ds.point_voxel
     chosen = chosen_v[pv]

@@ -57,7 +57,6 @@ def local_motion_selection(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarra
     np.ndarray
         (V,) index of the voxel whose motion each voxel takes (-1: none).
     """
-    from .fine import apply
     from .groups import argmin_by
 
     n = len(xyz)
@@ -84,14 +83,8 @@ def local_motion_selection(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarra
     vi, cj, kk = vi[order], cj[order], kk[order]
     first = np.r_[True, (vi[1:] != vi[:-1]) | (kk[1:] != kk[:-1])]
     vi, cj = vi[first], cj[first]
-    win = np.column_stack([vi, neighbours[vi, :w]])                       # (P, w+1)
-    pair = np.repeat(np.arange(len(vi)), w + 1)
-    pts = xyz[win.ravel()]
-    moved = apply(R[cj], t[cj], pair, pts)
-    d, j = tree.query(moved, k=1, workers=-1)
-    res = np.abs(np.einsum("ij,ij->i", moved - tgt[j], tgt_normals[j]))
-    res = np.where(d <= inlier_distance, res, inlier_distance)
-    score = res.reshape(len(vi), w + 1).mean(axis=1)
+    score = window_residual(xyz, neighbours, vi, R[cj], t[cj], tree, tgt, tgt_normals,
+                            inlier_distance, w)
     # the reference residual: voxels that test only their own motion
     own = cj == vi
     ref = float(np.median(score[own])) if own.any() else float(np.median(score))
@@ -100,3 +93,30 @@ def local_motion_selection(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarra
     good = score[top] <= max_ratio * max(ref, 1e-6)
     adopt[vi[top]] = np.where(good, cj[top], np.where(valid[vi[top]], vi[top], -1))
     return adopt
+
+
+def window_residual(xyz: np.ndarray, neighbours: np.ndarray, centre: np.ndarray,
+                    R: np.ndarray, t: np.ndarray, tree, tgt: np.ndarray,
+                    tgt_normals: np.ndarray, inlier_distance: float,
+                    window: int = 8) -> np.ndarray:
+    """Mean distance to the target's tangent planes of a voxel and its nearest voxels.
+
+    Each ``centre`` voxel's window (itself and its ``window`` nearest voxels) is moved by
+    the motion (``R``, ``t``) of that row; a point farther than ``inlier_distance`` from
+    every target voxel counts as that distance.
+
+    Returns
+    -------
+    np.ndarray
+        (len(centre),) mean residual (m).
+    """
+    from .fine import apply
+
+    w = min(window, neighbours.shape[1])
+    win = np.column_stack([centre, neighbours[centre, :w]])               # (P, w+1)
+    pair = np.repeat(np.arange(len(centre)), w + 1)
+    moved = apply(R, t, pair, xyz[win.ravel()])
+    d, j = tree.query(moved, k=1, workers=-1)
+    res = np.abs(np.einsum("ij,ij->i", moved - tgt[j], tgt_normals[j]))
+    res = np.where(d <= inlier_distance, res, inlier_distance)
+    return res.reshape(len(centre), w + 1).mean(axis=1)

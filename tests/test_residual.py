@@ -1,0 +1,68 @@
+"""Patches re-cut from the unexplained voxels: components, unexplained target, engine pass."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from dvf_geo.config import FineConfig, RunConfig
+from dvf_geo.engine import estimate_tile
+from dvf_geo.evaluate import match_points
+from dvf_geo.io import read_points
+from dvf_geo.output import read_dvf
+from dvf_geo.residual import components, unexplained_target
+
+
+def _grid(n: int, x0: float) -> np.ndarray:
+    g = np.stack(np.meshgrid(np.arange(n), np.arange(n)), axis=-1).reshape(-1, 2) * 0.1
+    return np.column_stack([g[:, 0] + x0, g[:, 1], np.zeros(len(g))])
+
+
+def test_components_split_by_gaps_and_drop_light_ones():
+    xyz = np.vstack([_grid(6, 0.0), _grid(6, 5.0), _grid(2, 10.0)])     # 36, 36, 4 voxels
+    _, nbr = cKDTree(xyz).query(xyz, k=5)
+    mask = np.ones(len(xyz), bool)
+    mask[:3] = False                               # left out: stays -1
+    lab = components(mask, xyz, nbr[:, 1:], np.ones(len(xyz)), max_edge=0.15, min_weight=10)
+    assert (lab[:3] == -1).all()
+    assert len(np.unique(lab[3:36])) == 1 and len(np.unique(lab[36:72])) == 1
+    assert lab[3] != lab[36] and lab[3] >= 0 and lab[36] >= 0
+    assert (lab[72:] == -1).all()                  # 4 points < min_weight
+    # voxel weights count original points: the small group survives when heavy enough
+    w = np.ones(len(xyz))
+    w[72:] = 5.0
+    lab = components(mask, xyz, nbr[:, 1:], w, max_edge=0.15, min_weight=10)
+    assert (lab[72:] >= 0).all() and lab.max() == 2
+
+
+def test_unexplained_target_is_what_no_moved_estimate_reaches():
+    src = _grid(10, 0.0)
+    tgt = np.vstack([src + [0.0, 0.0, 0.5], _grid(5, 3.0)])            # raised, plus new
+    R, t = np.tile(np.eye(3), (len(src), 1, 1)), np.tile([0.0, 0.0, 0.5], (len(src), 1))
+    free = unexplained_target(src, R, t, np.ones(len(src), bool), tgt, 0.05)
+    assert not free[:100].any() and free[100:].all()
+    free = unexplained_target(src, R, t, np.zeros(len(src), bool), tgt, 0.05)
+    assert free.all()                              # nothing estimated explains nothing
+
+
+def _boulders(scene, unexplained: bool) -> tuple[float, dict]:
+    src, tgt = read_points(scene / "source.laz"), read_points(scene / "target.laz")
+    cfg = RunConfig(fine=FineConfig(unexplained_patches=unexplained))
+    est = estimate_tile(src.xyz, tgt.xyz, cfg, src.grey, tgt.grey)
+    truth, d, _ = read_dvf(scene / "truth.laz")
+    idx = match_points(src.xyz, truth.xyz, 1e-3)
+    boulder = (truth.dims["Region"] == 3) & (idx >= 0)
+    err = np.linalg.norm(est.displacement[idx[boulder]] - d[boulder], axis=1)
+    assert set(np.unique(est.level)) <= {0, 1, 2, 3}
+    return float(np.mean(np.nan_to_num(err, nan=np.inf) <= est.resolution)), est.stats
+
+
+def test_unexplained_patches_recover_moving_boulders(tiny_scene):
+    """The tiny scene's boulders share every level's patches with the ground around them."""
+    off, stats_off = _boulders(tiny_scene, False)
+    on, stats_on = _boulders(tiny_scene, True)
+    assert "unexplained" not in stats_off
+    st = stats_on["unexplained"]
+    assert st["source_voxels"] > 0 and st["target_voxels"] > 0
+    assert st["valid_patches"] > 0
+    assert on > off + 0.03
