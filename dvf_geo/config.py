@@ -164,8 +164,8 @@ class FineConfig:
     #: Then cut new patches from the unexplained voxels (source voxels without an estimate,
     #: target voxels no estimate explains), the connected components of voxels at most
     #: ``residual_edge_factor`` voxels apart, and fit them too (moving boulders; see
-    #: :mod:`dvf_geo.residual`; 3d and fusion modes). Their estimates count as level 1 (the
-    #: finest patches).
+    #: :mod:`dvf_geo.residual`; 3d and fusion modes). A component's motion goes only to
+    #: the voxels it fits; these estimates count as level 1 (the finest patches).
     unexplained_patches: bool = True
     residual_edge_factor: float = 2.0
 

@@ -307,10 +307,13 @@ def _unexplained(src: _Epoch, tgt: _Epoch, estimated: np.ndarray, R: np.ndarray,
     tgt_args = (tree, tgt.ds.xyz, tgt.normals, inl)
     own = np.flatnonzero(estimated)
     own = own[rng.random(len(own)) < 20_000 / max(len(own), 1)]
+    # a voxel fits a motion if its window's residual is at most max_rmse_ratio times that
+    # of the estimated voxels under their own motions (as in local motion selection)
     ref = np.median(window_residual(*args, own, R[own], t[own], *tgt_args)) if len(own) else 0
+    limit = fc.max_rmse_ratio * ref
     free = np.flatnonzero(~estimated)
     still = window_residual(*args, free, np.tile(np.eye(3), (len(free), 1, 1)),
-                            np.zeros((len(free), 3)), *tgt_args) <= fc.max_rmse_ratio * ref
+                            np.zeros((len(free), 3)), *tgt_args) <= limit
     explained = estimated.copy()
     explained[free[still]] = True
     R, t = R.copy(), t.copy()
@@ -330,9 +333,15 @@ def _unexplained(src: _Epoch, tgt: _Epoch, estimated: np.ndarray, R: np.ndarray,
     sub = _Matches(src, tgt, matches, lifted)
     out = _level(src, tgt, lab_s, lab_t, "unexplained", matches, sub, tree, cfg, rng, stats,
                  focus, refine=False)
+    # a component may still hold the object and ground its new place hides: its motion
+    # goes only to the voxels it fits
+    got = np.flatnonzero(out["valid"])
+    unfit = window_residual(*args, got, out["R"][got], out["t"][got], *tgt_args) > limit
+    out["valid"][got[unfit]] = False
     stats["unexplained"].update({"source_voxels": int((lab_s >= 0).sum()),
                                  "target_voxels": int((lab_t >= 0).sum()),
-                                 "point_matches": len(matches)})
+                                 "point_matches": len(matches),
+                                 "refused_voxels": int(unfit.sum())})
     return out
 
 

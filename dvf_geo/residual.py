@@ -5,7 +5,9 @@ smaller than one level-1 patch, so every patch that holds it also holds the grou
 it and no single rigid motion fits: its points end without an estimate. Such objects show
 up twice: as source voxels without an estimate, and as target voxels that no estimated
 source voxel explains (the object at its new place). The connected components of both sets
-are new patches, matched and fitted like the levels' patches.
+are new patches, matched and fitted like the levels' patches. A component can still hold
+ground that the object hides at its new place; the engine gives a component's motion only
+to the voxels it fits (:func:`dvf_geo.integrate.window_residual`).
 """
 
 from __future__ import annotations

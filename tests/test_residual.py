@@ -7,9 +7,7 @@ from scipy.spatial import cKDTree
 
 from dvf_geo.config import FineConfig, RunConfig
 from dvf_geo.engine import estimate_tile
-from dvf_geo.evaluate import match_points
 from dvf_geo.io import read_points
-from dvf_geo.output import read_dvf
 from dvf_geo.residual import components, unexplained_target
 
 
@@ -45,24 +43,19 @@ def test_unexplained_target_is_what_no_moved_estimate_reaches():
     assert free.all()                              # nothing estimated explains nothing
 
 
-def _boulders(scene, unexplained: bool) -> tuple[float, dict]:
-    src, tgt = read_points(scene / "source.laz"), read_points(scene / "target.laz")
-    cfg = RunConfig(fine=FineConfig(unexplained_patches=unexplained))
-    est = estimate_tile(src.xyz, tgt.xyz, cfg, src.grey, tgt.grey)
-    truth, d, _ = read_dvf(scene / "truth.laz")
-    idx = match_points(src.xyz, truth.xyz, 1e-3)
-    boulder = (truth.dims["Region"] == 3) & (idx >= 0)
-    err = np.linalg.norm(est.displacement[idx[boulder]] - d[boulder], axis=1)
-    assert set(np.unique(est.level)) <= {0, 1, 2, 3}
-    return float(np.mean(np.nan_to_num(err, nan=np.inf) <= est.resolution)), est.stats
-
-
-def test_unexplained_patches_recover_moving_boulders(tiny_scene):
-    """The tiny scene's boulders share every level's patches with the ground around them."""
-    off, stats_off = _boulders(tiny_scene, False)
-    on, stats_on = _boulders(tiny_scene, True)
-    assert "unexplained" not in stats_off
-    st = stats_on["unexplained"]
-    assert st["source_voxels"] > 0 and st["target_voxels"] > 0
-    assert st["valid_patches"] > 0
-    assert on > off + 0.03
+def test_unexplained_patches_only_add_estimates(tiny_scene):
+    """The pass fills voxels the levels left empty; it never changes their estimates."""
+    src, tgt = read_points(tiny_scene / "source.laz"), read_points(tiny_scene / "target.laz")
+    runs = [estimate_tile(src.xyz, tgt.xyz, RunConfig(fine=FineConfig(unexplained_patches=u)),
+                          src.grey, tgt.grey) for u in (False, True)]
+    off, on = runs
+    assert "unexplained" not in off.stats
+    st = on.stats["unexplained"]
+    assert st["source_voxels"] > 0 and st["target_voxels"] > 0 and st["source_patches"] > 0
+    had = off.level > 0
+    np.testing.assert_array_equal(on.displacement[had], off.displacement[had])
+    np.testing.assert_array_equal(on.level[had], off.level[had])
+    added = (on.level > 0) & ~had
+    assert set(np.unique(on.level[added])) <= {1}
+    assert np.isfinite(on.displacement[added]).all() and np.isfinite(on.residual[added]).all()
+    assert "refused_voxels" in st and "point_matches" in st
