@@ -549,7 +549,7 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
             patch_v[sel] = r["patch"][sel] + int(patch_v.max()) + 1
             madd_v[sel], rmse_v[sel], frac_v[sel] = r["madd"][sel], r["rmse"][sel], r["frac"][sel]
             anch_v[sel] = r["anchored"][sel]
-            chosen_v[sel] = cfg.levels[0]
+            chosen_v[sel] = 1                 # finer than any level's patches
     # every original point takes the motion of its voxel
     pv = src.ds.point_voxel
     chosen = chosen_v[pv]
