@@ -160,7 +160,9 @@ class FineConfig:
     #: After level integration, let voxels near motion boundaries take the best-fitting
     #: motion among their neighbours' (see :func:`dvf_geo.integrate.local_motion_selection`).
     local_selection: bool = True
-    local_selection_rounds: int = 2
+    #: Rounds of it; each reaches one neighbourhood further (a round after the first tests
+    #: only the voxels next to one whose motion changed).
+    local_selection_rounds: int = 4
     #: Then cut new patches from the unexplained voxels (source voxels without an estimate,
     #: target voxels no estimate explains), the connected components of voxels at most
     #: ``residual_edge_factor`` voxels apart, and fit them too (moving boulders; see

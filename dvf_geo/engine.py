@@ -524,16 +524,24 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
         anch_v[sel] = r["anchored"][sel]
     if cfg.fine.local_selection and src.neighbours.shape[1]:
         with timer.stage("local_selection"):
-            changed = 0
+            changed, active, ref = 0, None, None
+            k = min(10, src.neighbours.shape[1])              # the candidates of a voxel
             for _ in range(cfg.fine.local_selection_rounds):   # each round reaches one
                 key = chosen_v.astype(np.int64) * (int(patch_v.max()) + 2) + patch_v + 1
-                adopt = local_motion_selection(              # neighbourhood further
+                adopt, ref = local_motion_selection(         # neighbourhood further
                     src.ds.xyz, src.neighbours, Rv, tv, key, chosen_v > 0, tree, tgt.ds.xyz,
-                    tgt.normals, cfg.fine.inlier_factor * voxel,
-                    max_ratio=cfg.fine.max_rmse_ratio)
+                    tgt.normals, cfg.fine.inlier_factor * voxel, n_candidates=k,
+                    max_ratio=cfg.fine.max_rmse_ratio, active=active, reference=ref)
                 take = np.maximum(adopt, 0)
                 moved = (adopt >= 0) & (adopt != np.arange(nv))
                 changed += int(moved.sum())
+                # the next round can change only the voxels next to one whose motion
+                # changed (by more than a tenth of a voxel at the voxel)
+                x = src.ds.xyz[moved]
+                step = np.einsum("nij,nj->ni", Rv[take[moved]] - Rv[moved], x) \
+                    + tv[take[moved]] - tv[moved]
+                moved[np.flatnonzero(moved)[np.linalg.norm(step, axis=1) <= 0.1 * voxel]] = False
+                active = moved | moved[src.neighbours[:, :k]].any(axis=1)
                 chosen_v = np.where(adopt >= 0, chosen_v[take], 0).astype(np.uint8)
                 Rv, tv, patch_v = Rv[take], tv[take], patch_v[take]
                 madd_v, rmse_v, frac_v = madd_v[take], rmse_v[take], frac_v[take]

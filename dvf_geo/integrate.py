@@ -30,7 +30,8 @@ def local_motion_selection(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarra
                            t: np.ndarray, motion_key: np.ndarray, valid: np.ndarray, tree,
                            tgt: np.ndarray, tgt_normals: np.ndarray, inlier_distance: float,
                            n_candidates: int = 10, window: int = 8,
-                           max_ratio: float = 2.0) -> np.ndarray:
+                           max_ratio: float = 2.0, active: np.ndarray | None = None,
+                           reference: float | None = None) -> tuple[np.ndarray, float]:
     """Let every voxel take the best-fitting motion among those of its neighbours.
 
     Patches that straddle two motions (a block's edge on the ground, the rim of a slide)
@@ -51,11 +52,18 @@ def local_motion_selection(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarra
         The target voxels, their KD-tree and unit normals.
     inlier_distance
         Nearest-target distance beyond which a window point counts as a misfit.
+    active
+        (V,) bool: only these voxels may change (default: all). A repeated round needs
+        only the voxels with a candidate that changed in the round before.
+    reference
+        The reference residual (default: measured on this round's voxels).
 
     Returns
     -------
-    np.ndarray
+    adopt
         (V,) index of the voxel whose motion each voxel takes (-1: none).
+    reference
+        The reference residual used.
     """
     from .groups import argmin_by
 
@@ -64,15 +72,16 @@ def local_motion_selection(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarra
     w = min(window, neighbours.shape[1])
     adopt = np.where(valid, np.arange(n), -1)
     if n == 0 or k == 0:
-        return adopt
+        return adopt, reference or 0.0
     cand = np.column_stack([np.arange(n), neighbours[:, :k]])           # (V, k+1)
     ok = valid[cand]
     key = np.where(ok, motion_key[cand], -1)
     distinct = (np.where(ok, key, key.max() + 1).min(axis=1)
                 != np.where(ok, key, -1).max(axis=1))
-    need = np.flatnonzero(ok.any(axis=1) & (~valid | distinct))
+    need = ok.any(axis=1) & (~valid | distinct)
+    need = np.flatnonzero(need if active is None else need & active)
     if len(need) == 0:
-        return adopt
+        return adopt, reference or 0.0
     # unique (voxel, motion) pairs to test
     vi = np.repeat(need, k + 1)
     cj = cand[need].ravel()
@@ -87,12 +96,13 @@ def local_motion_selection(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarra
                             inlier_distance, w)
     # the reference residual: voxels that test only their own motion
     own = cj == vi
-    ref = float(np.median(score[own])) if own.any() else float(np.median(score))
+    ref = reference if reference is not None else \
+        float(np.median(score[own])) if own.any() else float(np.median(score))
     top = argmin_by(vi, score, n)
     top = top[top >= 0]
     good = score[top] <= max_ratio * max(ref, 1e-6)
     adopt[vi[top]] = np.where(good, cj[top], np.where(valid[vi[top]], vi[top], -1))
-    return adopt
+    return adopt, ref
 
 
 def window_residual(xyz: np.ndarray, neighbours: np.ndarray, centre: np.ndarray,

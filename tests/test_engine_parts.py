@@ -208,7 +208,7 @@ def test_local_motion_selection_splits_a_straddling_patch():
     valid = np.ones(len(src), bool)
     tree = cKDTree(tgt)
     for _ in range(4):                             # each round reaches one neighbourhood
-        adopt = local_motion_selection(src, nbr, R, t, key, valid, tree, tgt, normals, 0.3)
+        adopt, _ = local_motion_selection(src, nbr, R, t, key, valid, tree, tgt, normals, 0.3)
         take = np.maximum(adopt, 0)
         R, t, key, valid = R[take], t[take], key[take], adopt >= 0
     took = t
@@ -216,6 +216,16 @@ def test_local_motion_selection_splits_a_straddling_patch():
     assert np.mean(np.linalg.norm(took[strip] - shift, axis=1) < 1e-9) > 0.6
     far = src[:, 0] < 3
     assert np.all(took[far] == 0)
+    # a later round tests only the active voxels, against the first round's reference
+    adopt, ref = local_motion_selection(src, nbr, R, t, key, valid, tree, tgt, normals, 0.3)
+    frozen, ref2 = local_motion_selection(src, nbr, R, t, key, valid, tree, tgt, normals, 0.3,
+                                          active=np.zeros(len(src), bool), reference=ref)
+    np.testing.assert_array_equal(frozen, np.where(valid, np.arange(len(src)), -1))
+    assert ref2 == ref and ref > 0
+    some = src[:, 0] > 5
+    part, _ = local_motion_selection(src, nbr, R, t, key, valid, tree, tgt, normals, 0.3,
+                                     active=some, reference=ref)
+    np.testing.assert_array_equal(part[some], adopt[some])
 
 
 def test_example_configuration_is_the_defaults():
