@@ -535,13 +535,13 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
                 take = np.maximum(adopt, 0)
                 moved = (adopt >= 0) & (adopt != np.arange(nv))
                 changed += int(moved.sum())
-                # the next round can change only the voxels next to one whose motion
-                # changed (by more than a tenth of a voxel at the voxel)
+                # the next round tests only the motions that changed (by more than a
+                # tenth of a voxel at the voxel), at their neighbours
                 x = src.ds.xyz[moved]
                 step = np.einsum("nij,nj->ni", Rv[take[moved]] - Rv[moved], x) \
                     + tv[take[moved]] - tv[moved]
                 moved[np.flatnonzero(moved)[np.linalg.norm(step, axis=1) <= 0.1 * voxel]] = False
-                active = moved | moved[src.neighbours[:, :k]].any(axis=1)
+                active = moved
                 chosen_v = np.where(adopt >= 0, chosen_v[take], 0).astype(np.uint8)
                 Rv, tv, patch_v = Rv[take], tv[take], patch_v[take]
                 madd_v, rmse_v, frac_v = madd_v[take], rmse_v[take], frac_v[take]

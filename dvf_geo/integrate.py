@@ -53,8 +53,9 @@ def local_motion_selection(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarra
     inlier_distance
         Nearest-target distance beyond which a window point counts as a misfit.
     active
-        (V,) bool: only these voxels may change (default: all). A repeated round needs
-        only the voxels with a candidate that changed in the round before.
+        (V,) bool: the voxels whose motion changed in the round before (default: all, a
+        first round). A repeated round needs only their neighbours, and only their motions
+        as candidates: every other candidate already lost to the voxel's own motion.
     reference
         The reference residual (default: measured on this round's voxels).
 
@@ -79,7 +80,9 @@ def local_motion_selection(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarra
     distinct = (np.where(ok, key, key.max() + 1).min(axis=1)
                 != np.where(ok, key, -1).max(axis=1))
     need = ok.any(axis=1) & (~valid | distinct)
-    need = np.flatnonzero(need if active is None else need & active)
+    if active is not None:
+        need &= active[cand[:, 1:]].any(axis=1)
+    need = np.flatnonzero(need)
     if len(need) == 0:
         return adopt, reference or 0.0
     # unique (voxel, motion) pairs to test
@@ -87,6 +90,8 @@ def local_motion_selection(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarra
     cj = cand[need].ravel()
     kk = key[need].ravel()
     use = kk >= 0
+    if active is not None:
+        use &= (cj == vi) | active[cj]
     vi, cj, kk = vi[use], cj[use], kk[use]
     order = np.lexsort((kk, vi))
     vi, cj, kk = vi[order], cj[order], kk[order]
@@ -120,12 +125,9 @@ def window_residual(xyz: np.ndarray, neighbours: np.ndarray, centre: np.ndarray,
     np.ndarray
         (len(centre),) mean residual (m).
     """
-    from .fine import apply
-
     w = min(window, neighbours.shape[1])
     win = np.column_stack([centre, neighbours[centre, :w]])               # (P, w+1)
-    pair = np.repeat(np.arange(len(centre)), w + 1)
-    moved = apply(R, t, pair, xyz[win.ravel()])
+    moved = (xyz[win] @ np.transpose(R, (0, 2, 1)) + t[:, None, :]).reshape(-1, 3)
     d, j = tree.query(moved, k=1, workers=-1)
     res = np.abs(np.einsum("ij,ij->i", moved - tgt[j], tgt_normals[j]))
     res = np.where(d <= inlier_distance, res, inlier_distance)

@@ -222,10 +222,13 @@ def test_local_motion_selection_splits_a_straddling_patch():
                                           active=np.zeros(len(src), bool), reference=ref)
     np.testing.assert_array_equal(frozen, np.where(valid, np.arange(len(src)), -1))
     assert ref2 == ref and ref > 0
+    # ... and only the motions of the voxels that changed are new candidates
     some = src[:, 0] > 5
     part, _ = local_motion_selection(src, nbr, R, t, key, valid, tree, tgt, normals, 0.3,
                                      active=some, reference=ref)
-    np.testing.assert_array_equal(part[some], adopt[some])
+    near = some[nbr[:, :10]].any(axis=1)
+    assert np.all(part[~near] == np.where(valid, np.arange(len(src)), -1)[~near])
+    assert np.all(np.isin(part[near & (part != np.arange(len(src)))], np.flatnonzero(some)))
 
 
 def test_example_configuration_is_the_defaults():
