@@ -161,7 +161,7 @@ class FineConfig:
     #: motion among their neighbours' (see :func:`dvf_geo.integrate.local_motion_selection`).
     local_selection: bool = True
     #: Rounds of it; each reaches one neighbourhood further (a round after the first tests
-    #: only the voxels next to one whose motion changed).
+    #: only the motions that changed in the round before, at their neighbours).
     local_selection_rounds: int = 4
     #: Then cut new patches from the unexplained voxels (source voxels without an estimate,
     #: target voxels no estimate explains), the connected components of voxels at most

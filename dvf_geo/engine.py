@@ -165,6 +165,17 @@ def _coarse_pairs(cand, lab_s, lab_t, lifted: LiftedMatches | None, cfg: RunConf
     return key // nt, key % nt
 
 
+#: Per-voxel results of a level that the chosen motion carries along.
+_VOXEL_FIELDS = ("R", "t", "patch", "madd", "rmse", "frac", "anchored")
+
+
+def _no_motions(n: int) -> dict[str, np.ndarray]:
+    """The ``_VOXEL_FIELDS`` of ``n`` voxels without an estimate."""
+    return {"R": np.tile(np.eye(3), (n, 1, 1)), "t": np.zeros((n, 3)),
+            "patch": np.full(n, -1, np.int64), "madd": np.full(n, np.nan),
+            "rmse": np.full(n, np.nan), "frac": np.zeros(n), "anchored": np.zeros(n, bool)}
+
+
 def _touching(labels: np.ndarray, focus: np.ndarray | None) -> np.ndarray:
     """The labels with every patch that has no voxel in ``focus`` set to -1."""
     if focus is None:
@@ -190,9 +201,7 @@ def _level(src: _Epoch, tgt: _Epoch, lab_s: np.ndarray, lab_t: np.ndarray, name:
     v = src.ds.size
     lab_s = _touching(lab_s, focus)
     ns, nt, nv = int(lab_s.max() + 1), int(lab_t.max() + 1), len(src.ds)
-    out = {"valid": np.zeros(nv, bool), "R": np.tile(np.eye(3), (nv, 1, 1)),
-           "t": np.zeros((nv, 3)), "patch": lab_s, "madd": np.full(nv, np.nan),
-           "rmse": np.full(nv, np.nan), "frac": np.zeros(nv), "anchored": np.zeros(nv, bool)}
+    out = {"valid": np.zeros(nv, bool), **_no_motions(nv), "patch": lab_s}
     st = stats.setdefault(name, {"source_patches": ns})
     if ns <= 0 or nt <= 0:
         return out
@@ -323,10 +332,9 @@ def _unexplained(src: _Epoch, tgt: _Epoch, estimated: np.ndarray, R: np.ndarray,
     free_t = unexplained_target(src.ds.xyz, R, t, explained, tgt.ds.xyz, inl)
     lab_t = components(free_t, tgt.ds.xyz, tgt.neighbours, tgt.ds.counts, edge,
                        cfg.partition.min_patch_points)
-    ks, kt = src.kp[lab_s[src.kp] >= 0], tgt.kp[lab_t[tgt.kp] >= 0]
-    src_feat = src.feat[lab_s[src.kp] >= 0]
-    tgt_feat = tgt.feat[lab_t[tgt.kp] >= 0]
-    i, j, c = feature_matches(src.ds.xyz[ks], src_feat, tgt.ds.xyz[kt], tgt_feat,
+    in_s, in_t = lab_s[src.kp] >= 0, lab_t[tgt.kp] >= 0     # keypoints in the components
+    ks, kt = src.kp[in_s], tgt.kp[in_t]
+    i, j, c = feature_matches(src.ds.xyz[ks], src.feat[in_s], tgt.ds.xyz[kt], tgt.feat[in_t],
                               cfg.max_displacement, cfg.coarse.k_point_matches)
     matches = PointMatches(ks[i], kt[j], c)
     lifted = pm.lifted.subset(lab_s[pm.lifted.src] >= 0) if len(pm.lifted) else None
@@ -513,58 +521,55 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
                                     f"level{lev}", matches, pm, tree, cfg, rng, stats, focus))
     chosen_v = integrate_levels([r["valid"] for r in per_level], tuple(cfg.levels))
     nv = len(src.ds)
-    Rv, tv = np.tile(np.eye(3), (nv, 1, 1)), np.zeros((nv, 3))
-    patch_v, madd_v = np.full(nv, -1, np.int64), np.full(nv, np.nan)
-    rmse_v, frac_v, anch_v = np.full(nv, np.nan), np.zeros(nv), np.zeros(nv, bool)
+    # the chosen motion of every voxel and what supports it (the keys of a level's result)
+    vox = _no_motions(nv)
     for k, lev in enumerate(cfg.levels):
         sel = chosen_v == lev
-        r = per_level[k]
-        Rv[sel], tv[sel], patch_v[sel] = r["R"][sel], r["t"][sel], r["patch"][sel]
-        madd_v[sel], rmse_v[sel], frac_v[sel] = r["madd"][sel], r["rmse"][sel], r["frac"][sel]
-        anch_v[sel] = r["anchored"][sel]
+        for f in _VOXEL_FIELDS:
+            vox[f][sel] = per_level[k][f][sel]
     if cfg.fine.local_selection and src.neighbours.shape[1]:
         with timer.stage("local_selection"):
             changed, active, ref = 0, None, None
-            k = min(10, src.neighbours.shape[1])              # the candidates of a voxel
             for _ in range(cfg.fine.local_selection_rounds):   # each round reaches one
+                patch_v = vox["patch"]
                 key = chosen_v.astype(np.int64) * (int(patch_v.max()) + 2) + patch_v + 1
                 adopt, ref = local_motion_selection(         # neighbourhood further
-                    src.ds.xyz, src.neighbours, Rv, tv, key, chosen_v > 0, tree, tgt.ds.xyz,
-                    tgt.normals, cfg.fine.inlier_factor * voxel, n_candidates=k,
+                    src.ds.xyz, src.neighbours, vox["R"], vox["t"], key, chosen_v > 0, tree,
+                    tgt.ds.xyz, tgt.normals, cfg.fine.inlier_factor * voxel,
                     max_ratio=cfg.fine.max_rmse_ratio, active=active, reference=ref)
                 take = np.maximum(adopt, 0)
                 moved = (adopt >= 0) & (adopt != np.arange(nv))
                 changed += int(moved.sum())
                 # the next round tests only the motions that changed (by more than a
                 # tenth of a voxel at the voxel), at their neighbours
-                x = src.ds.xyz[moved]
+                x, Rv, tv = src.ds.xyz[moved], vox["R"], vox["t"]
                 step = np.einsum("nij,nj->ni", Rv[take[moved]] - Rv[moved], x) \
                     + tv[take[moved]] - tv[moved]
                 moved[np.flatnonzero(moved)[np.linalg.norm(step, axis=1) <= 0.1 * voxel]] = False
                 active = moved
                 chosen_v = np.where(adopt >= 0, chosen_v[take], 0).astype(np.uint8)
-                Rv, tv, patch_v = Rv[take], tv[take], patch_v[take]
-                madd_v, rmse_v, frac_v = madd_v[take], rmse_v[take], frac_v[take]
-                anch_v = anch_v[take]
+                vox = {f: a[take] for f, a in vox.items()}
                 if not moved.any():
                     break
         stats["local_selection_changed"] = changed
     if cfg.fine.unexplained_patches and len(src.kp) and len(tgt.kp):
         with timer.stage("unexplained"):
-            r = _unexplained(src, tgt, chosen_v > 0, Rv, tv, pm, tree, cfg, rng, stats, focus)
+            r = _unexplained(src, tgt, chosen_v > 0, vox["R"], vox["t"], pm, tree, cfg, rng,
+                             stats, focus)
             sel = (chosen_v == 0) & r["valid"]
-            Rv[sel], tv[sel] = r["R"][sel], r["t"][sel]
-            patch_v[sel] = r["patch"][sel] + int(patch_v.max()) + 1
-            madd_v[sel], rmse_v[sel], frac_v[sel] = r["madd"][sel], r["rmse"][sel], r["frac"][sel]
-            anch_v[sel] = r["anchored"][sel]
+            offset = int(vox["patch"].max()) + 1          # patch ids apart from the levels'
+            for f in _VOXEL_FIELDS:
+                vox[f][sel] = r[f][sel]
+            vox["patch"][sel] += offset
             chosen_v[sel] = 1                 # finer than any level's patches
     # every original point takes the motion of its voxel
     pv = src.ds.point_voxel
     chosen = chosen_v[pv]
-    disp = apply(Rv, tv, pv, s_local) - s_local
+    disp = apply(vox["R"], vox["t"], pv, s_local) - s_local
     disp[chosen == 0] = np.nan
-    patch = np.where(chosen > 0, patch_v[pv], -1)
+    patch = np.where(chosen > 0, vox["patch"][pv], -1)
     progress("tile done", 1.0)
     stats["estimated_points"] = int((chosen > 0).sum())
-    return TileEstimate(disp, chosen.astype(np.uint8), patch, madd_v[pv], rmse_v[pv],
-                        frac_v[pv], (anch_v[pv] & (chosen > 0)).astype(np.uint8), res, stats)
+    return TileEstimate(disp, chosen.astype(np.uint8), patch, vox["madd"][pv], vox["rmse"][pv],
+                        vox["frac"][pv], (vox["anchored"][pv] & (chosen > 0)).astype(np.uint8),
+                        res, stats)
