@@ -170,6 +170,14 @@ class FineConfig:
     #: the voxels it fits; these estimates count as level 1 (the finest patches).
     unexplained_patches: bool = True
     residual_edge_factor: float = 2.0
+    #: ... and register each such component as a rigid object onto nearby target
+    #: components from a grid of start rotations (steps of ``object_rotation_step_deg``
+    #: up to ``object_max_rotation_deg``; 0 switches it off), matching by position and by
+    #: position and grey (``object_grey_weight`` metres per grey standard deviation; see
+    #: :mod:`dvf_geo.objects`).
+    object_max_rotation_deg: float = 35.0
+    object_rotation_step_deg: float = 10.0
+    object_grey_weight: float = 0.3
 
 
 @dataclass
@@ -313,6 +321,9 @@ def validate(cfg: RunConfig) -> None:
         (cfg.fine.icp in ("point_to_point", "point_to_plane"),
          "fine.icp must be point_to_point or point_to_plane"),
         (cfg.partition.split_iterations >= 1, "partition.split_iterations must be >= 1"),
+        (cfg.fine.object_max_rotation_deg >= 0, "fine.object_max_rotation_deg must be >= 0"),
+        (cfg.fine.object_rotation_step_deg > 0, "fine.object_rotation_step_deg must be > 0"),
+        (cfg.fine.object_grey_weight >= 0, "fine.object_grey_weight must be >= 0"),
         (cfg.images.per_tile >= 0, "images.per_tile must be >= 0"),
         (min(cfg.images.crop_size) >= 64, "images.crop_size must be at least 64 pixels"),
         (0 <= cfg.images.crop_overlap < 1, "images.crop_overlap must be in [0, 1)"),

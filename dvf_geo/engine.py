@@ -18,6 +18,7 @@ from .descriptors import keypoints, make_descriptor
 from .fine import Anchors, ambiguity, apply, icp, ransac
 from .groups import argmin_by, rank_in_group
 from .integrate import integrate_levels, local_motion_selection, window_residual
+from .objects import register_objects, rotation_grid, standard_grey
 from .partition import partition
 from .progress import silent
 from .refine import madd, madd_accept
@@ -301,12 +302,16 @@ def _level(src: _Epoch, tgt: _Epoch, lab_s: np.ndarray, lab_t: np.ndarray, name:
 
 def _unexplained(src: _Epoch, tgt: _Epoch, estimated: np.ndarray, R: np.ndarray,
                  t: np.ndarray, pm: _Matches, tree: cKDTree, cfg: RunConfig,
-                 rng: np.random.Generator, stats: dict, focus: np.ndarray | None) -> dict:
+                 rng: np.random.Generator, stats: dict, focus: np.ndarray | None,
+                 points: tuple) -> dict:
     """Motions of the patches cut from what the levels leave unexplained.
 
     Source voxels without an estimate and target voxels that no moved, estimated source
     voxel explains are grouped into connected components, matched by point descriptors
-    among themselves and fitted like a level's patches (see :mod:`dvf_geo.residual`).
+    among themselves and fitted like a level's patches (see :mod:`dvf_geo.residual`), and
+    registered as rigid objects from many start rotations (:mod:`dvf_geo.objects`);
+    a voxel takes whichever of the two motions fits it better.
+    ``points`` holds both epochs' original points and grey values (local frame).
     """
     v, fc = src.ds.size, cfg.fine
     edge, inl = fc.residual_edge_factor * v, fc.inlier_factor * v
@@ -343,14 +348,57 @@ def _unexplained(src: _Epoch, tgt: _Epoch, estimated: np.ndarray, R: np.ndarray,
                  focus, refine=False)
     # a component may still hold the object and ground its new place hides: its motion
     # goes only to the voxels it fits
+    resid = np.full(len(lab_s), np.inf)
     got = np.flatnonzero(out["valid"])
-    unfit = window_residual(*args, got, out["R"][got], out["t"][got], *tgt_args) > limit
+    resid[got] = window_residual(*args, got, out["R"][got], out["t"][got], *tgt_args)
+    taken = _objects(src, tgt, lab_s, lab_t, points, matches, out, resid, args, tgt_args,
+                     cfg, rng)
+    got = np.flatnonzero(out["valid"])
+    unfit = resid[got] > limit
     out["valid"][got[unfit]] = False
     stats["unexplained"].update({"source_voxels": int((lab_s >= 0).sum()),
                                  "target_voxels": int((lab_t >= 0).sum()),
                                  "point_matches": len(matches),
+                                 "object_voxels": taken,
                                  "refused_voxels": int(unfit.sum())})
     return out
+
+
+def _objects(src: _Epoch, tgt: _Epoch, lab_s: np.ndarray, lab_t: np.ndarray, points: tuple,
+             matches: PointMatches, out: dict, resid: np.ndarray, args: tuple, tgt_args: tuple, cfg: RunConfig,
+             rng: np.random.Generator) -> int:
+    """Give component voxels the many-start object motion where it fits them better.
+
+    Updates ``out`` and the voxels' window residuals ``resid`` in place; returns how many
+    voxels took the object motion.
+    """
+    fc = cfg.fine
+    if fc.object_max_rotation_deg <= 0 or not (lab_s >= 0).any() or not (lab_t >= 0).any():
+        return 0
+    s_xyz, s_grey, t_xyz, t_grey = points
+    use_grey = s_grey is not None and t_grey is not None and fc.object_grey_weight > 0
+    res = src.ds.size / cfg.sampling.voxel_factor
+    obj = register_objects(
+        s_xyz, standard_grey(s_grey if use_grey else None, len(s_xyz)),
+        lab_s[src.ds.point_voxel], t_xyz,
+        standard_grey(t_grey if use_grey else None, len(t_xyz)), lab_t[tgt.ds.point_voxel],
+        res, cfg.max_displacement,
+        rotation_grid(fc.object_rotation_step_deg, fc.object_max_rotation_deg),
+        fc.object_grey_weight if use_grey else 0.0, rng,
+        (src.ds.xyz[matches.src], tgt.ds.xyz[matches.tgt], lab_s[matches.src],
+         lab_t[matches.tgt]))
+    cand = np.flatnonzero(lab_s >= 0)
+    cand = cand[obj.found[lab_s[cand]]]
+    c = lab_s[cand]
+    r_obj = window_residual(*args, cand, obj.R[c], obj.t[c], *tgt_args)
+    better = r_obj < resid[cand]
+    cand, c = cand[better], c[better]
+    out["R"][cand], out["t"][cand], out["patch"][cand] = obj.R[c], obj.t[c], c
+    out["madd"][cand], out["rmse"][cand], out["frac"][cand] = np.nan, obj.rmse[c], obj.inliers[c]
+    out["anchored"][cand] = False
+    out["valid"][cand] = True
+    resid[cand] = r_obj[better]
+    return len(cand)
 
 
 def _expand(ptr: np.ndarray, groups: np.ndarray, cap: int | None = None):
@@ -555,7 +603,7 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
     if cfg.fine.unexplained_patches and len(src.kp) and len(tgt.kp):
         with timer.stage("unexplained"):
             r = _unexplained(src, tgt, chosen_v > 0, vox["R"], vox["t"], pm, tree, cfg, rng,
-                             stats, focus)
+                             stats, focus, (s_local, src_grey, t_local, tgt_grey))
             sel = (chosen_v == 0) & r["valid"]
             offset = int(vox["patch"].max()) + 1          # patch ids apart from the levels'
             for f in _VOXEL_FIELDS:

@@ -1,0 +1,288 @@
+"""Small rigid objects (boulders): many-start registration of unexplained components.
+
+A boulder that rolls turns by tens of degrees, and at a scan resolution of decimetres it
+holds a few hundred points: point descriptors on it are too few and too alike for RANSAC
+to find its turn, and ICP from a wrong start slides over its rounded surface. A source
+component (see :mod:`dvf_geo.residual`) is therefore registered onto each nearby target
+component of similar size from a grid of start rotations (``rotation_grid``), each start
+refined by point-to-point ICP at full resolution. When both epochs have grey values, half
+of the starts match points by position and grey (``grey_weight`` metres per standard
+deviation of grey): the texture tells apart turns that the rounded shape cannot. A start
+scores by how closely its points meet the target by position plus by position and grey;
+the best few of each component are refined further and the best one kept.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from .fine import kabsch
+from .groups import argmin_by, rank_in_group
+
+
+@dataclass
+class ObjectMotions:
+    """Per source component: the best motion found, its score and whether one was found."""
+
+    R: np.ndarray       # (n, 3, 3)
+    t: np.ndarray       # (n, 3)
+    score: np.ndarray   # (n,) mean Gaussian closeness of its points to the target, in [0, 2]
+    inliers: np.ndarray  # (n,) share of its points within 1.5 resolutions of the target
+    rmse: np.ndarray    # (n,) RMS distance of those points (m)
+    found: np.ndarray   # (n,) bool
+
+
+def rotation_grid(step_deg: float, max_deg: float) -> np.ndarray:
+    """Rotations whose rotation vectors lie on a cubic grid of ``step_deg`` within ``max_deg``.
+
+    The grid holds the identity (the rotation vector 0).
+    """
+    g = step_deg * np.arange(-np.floor(max_deg / step_deg), np.floor(max_deg / step_deg) + 1)
+    vec = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    vec = vec[np.linalg.norm(vec, axis=1) <= max_deg + 1e-9]
+    return Rotation.from_rotvec(np.deg2rad(vec)).as_matrix()
+
+
+def standard_grey(grey: np.ndarray | None, n: int) -> np.ndarray:
+    """Grey values of an epoch as deviations from its median in robust standard deviations."""
+    if grey is None:
+        return np.zeros(n)
+    g = np.asarray(grey, np.float64)
+    mad = np.median(np.abs(g - np.median(g))) * 1.4826
+    return (g - np.median(g)) / max(mad, 1e-6)
+
+
+def _centres(lab: np.ndarray, xyz: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    inside = lab >= 0
+    w = np.bincount(lab[inside], minlength=n).astype(np.float64)
+    c = np.column_stack([np.bincount(lab[inside], xyz[inside, k], minlength=n) for k in range(3)])
+    return c / np.maximum(w, 1)[:, None], w
+
+
+def component_pairs(cs: np.ndarray, ws: np.ndarray, ct: np.ndarray, wt: np.ndarray,
+                    max_distance: float, size_ratio: float, per_source: int):
+    """Source-target component pairs: centres within ``max_distance``, sizes within a ratio.
+
+    Each source component keeps its ``per_source`` nearest such target components.
+    """
+    if len(cs) == 0 or len(ct) == 0:
+        e = np.zeros(0, np.int64)
+        return e, e
+    k = min(per_source * 4, len(ct))
+    d, j = cKDTree(ct).query(cs, k=k, distance_upper_bound=max_distance)
+    d, j = d.reshape(len(cs), k), j.reshape(len(cs), k)
+    ps = np.repeat(np.arange(len(cs)), k)
+    d, j = d.ravel(), j.ravel()
+    ok = np.isfinite(d)
+    ps, pt, d = ps[ok], j[ok], d[ok]
+    ratio = ws[ps] / wt[pt]
+    ok = (ratio <= size_ratio) & (ratio >= 1.0 / size_ratio)
+    ps, pt, d = ps[ok], pt[ok], d[ok]
+    keep = rank_in_group(ps, d) < per_source
+    return ps[keep], pt[keep]
+
+
+class _Target:
+    """Target points of the components, searchable by position and by position and grey."""
+
+    def __init__(self, xyz: np.ndarray, grey: np.ndarray, weight: float) -> None:
+        self.xyz, self.weight = xyz, weight
+        self.tree3 = cKDTree(xyz)
+        self.tree4 = cKDTree(np.column_stack([xyz, weight * grey])) if weight > 0 else None
+
+    def query(self, x: np.ndarray, g: np.ndarray, grey: np.ndarray, bound: float):
+        """Nearest target point of each row (``grey``: rows matched by position and grey)."""
+        d = np.full(len(x), np.inf)
+        j = np.zeros(len(x), np.int64)
+        plain = ~grey if self.tree4 is not None else np.ones(len(x), bool)
+        if plain.any():
+            d[plain], j[plain] = self.tree3.query(x[plain], distance_upper_bound=bound,
+                                                  workers=-1)
+        if (~plain).any():
+            x4 = np.column_stack([x[~plain], self.weight * g[~plain]])
+            d[~plain], j[~plain] = self.tree4.query(x4, distance_upper_bound=bound, workers=-1)
+        return d, np.minimum(j, len(self.xyz) - 1)
+
+    def score(self, x: np.ndarray, g: np.ndarray, row: np.ndarray, n: int,
+              sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per row: mean closeness by position (plus by position and grey if there is
+        grey), the share of points within 1.5 ``sigma`` and their RMS distance."""
+        d, _ = self.tree3.query(x, distance_upper_bound=4 * sigma, workers=-1)
+        s = np.exp(-(d / sigma) ** 2)
+        near = d <= 1.5 * sigma
+        count = np.maximum(np.bincount(row, minlength=n), 1)
+        share = np.bincount(row, near, minlength=n) / count
+        rms = np.sqrt(np.bincount(row, np.where(near, d, 0.0) ** 2, minlength=n)
+                      / np.maximum(np.bincount(row, near, minlength=n), 1))
+        if self.tree4 is not None:
+            d4, _ = self.tree4.query(np.column_stack([x, self.weight * g]),
+                                     distance_upper_bound=4 * sigma, workers=-1)
+            s = s + np.exp(-(d4 / sigma) ** 2)
+        return np.bincount(row, s, minlength=n) / count, share, rms
+
+
+def vote_translations(ps: np.ndarray, pt: np.ndarray, rotations: np.ndarray,
+                      match_s: np.ndarray, match_t: np.ndarray, ms: np.ndarray,
+                      mt: np.ndarray, tolerance: float, cap: int,
+                      rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Per pair and start rotation, the translation most point matches agree on.
+
+    Under a rotation R every point match (p, q) of a pair's components proposes the
+    translation q - R p; the proposal with most others within ``tolerance`` wins, refined
+    to their mean (a one-point RANSAC over at most ``cap`` matches per pair).
+
+    Parameters
+    ----------
+    ps, pt
+        (P,) component pairs; ``rotations`` (H, 3, 3).
+    match_s, match_t, ms, mt
+        Point matches: (M, 3) source and target positions and their component labels.
+
+    Returns
+    -------
+    t, votes
+        (P, H, 3) translations and (P, H) the number of matches agreeing (0: no matches).
+    """
+    P, H = len(ps), len(rotations)
+    t, votes = np.zeros((P, H, 3)), np.zeros((P, H), np.int64)
+    nt = int(max(pt.max(initial=-1), mt.max(initial=-1))) + 1
+    key_pair = ps * nt + pt
+    order = np.argsort(key_pair)
+    inside = (ms >= 0) & (mt >= 0)
+    key = ms[inside] * nt + mt[inside]
+    pos = np.minimum(np.searchsorted(key_pair[order], key), max(P - 1, 0))
+    hit = key_pair[order][pos] == key
+    m_idx = np.flatnonzero(inside)[hit]
+    m_pair = order[pos[hit]]
+    rank = rank_in_group(m_pair, rng.random(len(m_pair)))
+    m_idx, m_pair, rank = m_idx[rank < cap], m_pair[rank < cap], rank[rank < cap]
+    if len(m_idx) == 0:
+        return t, votes
+    M = int(rank.max()) + 1
+    have = np.zeros((P, M), bool)
+    have[m_pair, rank] = True
+    p, q = np.zeros((P, M, 3)), np.zeros((P, M, 3))
+    p[m_pair, rank], q[m_pair, rank] = match_s[m_idx], match_t[m_idx]
+    prop = q[:, None] - np.einsum("hij,pmj->phmi", rotations, p)             # (P, H, M, 3)
+    close = np.linalg.norm(prop[:, :, :, None] - prop[:, :, None], axis=-1) <= tolerance
+    close &= have[:, None, :, None] & have[:, None, None, :]
+    count = close.sum(axis=-1)                                               # (P, H, M)
+    best = np.argmax(count, axis=-1)
+    agree = np.take_along_axis(close, best[..., None, None], axis=2)[:, :, 0]  # (P, H, M)
+    votes = agree.sum(axis=-1)
+    t = (agree[..., None] * prop).sum(axis=2) / np.maximum(votes, 1)[..., None]
+    return t, votes
+
+
+def _icp(p: np.ndarray, g: np.ndarray, row: np.ndarray, grey_row: np.ndarray, R: np.ndarray,
+         t: np.ndarray, target: _Target, distances: list[float]):
+    """Point-to-point ICP of many rows at once (``row`` maps points to rows)."""
+    n = len(R)
+    for dist in distances:
+        x = np.einsum("nij,nj->ni", R[row], p) + t[row]
+        d, j = target.query(x, g, grey_row[row], dist)
+        w = np.isfinite(d).astype(np.float64)
+        dR, dt, ok = kabsch(x, target.xyz[j], row, n, w)
+        dR[~ok], dt[~ok] = np.eye(3), 0.0
+        R, t = np.einsum("nij,njk->nik", dR, R), np.einsum("nij,nj->ni", dR, t) + dt
+    return R, t
+
+
+def _rows(lab: np.ndarray, starts: np.ndarray, cap: int, rng: np.random.Generator):
+    """A sample of at most ``cap`` points per component, repeated for each start row.
+
+    Returns the sampled point indices and their row, for rows ``starts`` (component ids).
+    """
+    inside = np.flatnonzero(lab >= 0)
+    pick = inside[rank_in_group(lab[inside], rng.random(len(inside))) < cap]
+    pick = pick[np.argsort(lab[pick], kind="stable")]
+    ptr = np.searchsorted(lab[pick], np.arange(lab.max() + 2))
+    size = ptr[starts + 1] - ptr[starts]
+    row = np.repeat(np.arange(len(starts)), size)
+    first = np.repeat(np.cumsum(size) - size, size)
+    return pick[np.repeat(ptr[starts], size) + np.arange(len(row)) - first], row
+
+
+def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndarray,
+                     tgt_xyz: np.ndarray, tgt_grey: np.ndarray, tgt_lab: np.ndarray,
+                     resolution: float, max_displacement: float, rotations: np.ndarray,
+                     grey_weight: float, rng: np.random.Generator, matches=None,
+                     per_source: int = 3,
+                     size_ratio: float = 3.0, coarse_points: int = 64,
+                     fine_points: int = 512, keep: int = 4) -> ObjectMotions:
+    """Register every source component onto nearby target components from many starts.
+
+    Parameters
+    ----------
+    src_xyz, src_grey, src_lab
+        Source points (local frame), their standardised grey (:func:`standard_grey`) and
+        component label (-1: none).
+    tgt_xyz, tgt_grey, tgt_lab
+        The same for the target.
+    resolution
+        Mean scan resolution (m): ICP distances and the score's scale derive from it.
+    max_displacement
+        Largest motion of a component centre (m).
+    rotations
+        (H, 3, 3) start rotations (:func:`rotation_grid`).
+    grey_weight
+        Metres per grey standard deviation when matching by position and grey (0: never).
+    per_source, size_ratio
+        Target components tried per source component, and their largest size ratio.
+    matches
+        Optional point matches (source positions, target positions, source and target
+        component labels): a start's translation is then the one most matches agree on
+        under its rotation (:func:`vote_translations`) where at least 3 do, else the one
+        that maps the component centres onto each other.
+    coarse_points, fine_points, keep
+        Points per component in the first ICP of all starts and in the second ICP of the
+        ``keep`` best starts per source component.
+    """
+    ns = int(src_lab.max()) + 1 if len(src_lab) else 0
+    nt = int(tgt_lab.max()) + 1 if len(tgt_lab) else 0
+    out = ObjectMotions(np.tile(np.eye(3), (ns, 1, 1)), np.zeros((ns, 3)), np.zeros(ns),
+                        np.zeros(ns), np.full(ns, np.nan), np.zeros(ns, bool))
+    cs, ws = _centres(src_lab, src_xyz, ns)
+    ct, wt = _centres(tgt_lab, tgt_xyz, nt)
+    ps, pt = component_pairs(cs, ws, ct, wt, max_displacement, size_ratio, per_source)
+    if len(ps) == 0:
+        return out
+    inside = tgt_lab >= 0
+    target = _Target(tgt_xyz[inside], tgt_grey[inside], grey_weight)
+    # every pair starts from every rotation about the source centre onto the target centre,
+    # matching by position, and (with grey) again matching by position and grey
+    fam = 2 if target.tree4 is not None else 1
+    H = len(rotations)
+    pair = np.tile(np.repeat(np.arange(len(ps)), H), fam)
+    R = np.tile(rotations, (len(ps) * fam, 1, 1))
+    grey_row = np.repeat(np.arange(fam) == 1, len(ps) * H)
+    t = ct[pt[pair]] - np.einsum("nij,nj->ni", R, cs[ps[pair]])
+    if matches is not None:
+        tv, votes = vote_translations(ps, pt, rotations, *matches, 2 * resolution, 32, rng)
+        h = np.tile(np.arange(H), len(ps) * fam)
+        voted = votes[pair, h] >= 3
+        t[voted] = tv[pair[voted], h[voted]]
+    sigma = resolution
+    stages = ((coarse_points, [3 * sigma] * 3 + [1.5 * sigma] * 3),
+              (fine_points, [1.5 * sigma] * 8))
+    for cap, distances in stages:
+        idx, row = _rows(src_lab, ps[pair], cap, rng)
+        p, g = src_xyz[idx], src_grey[idx]
+        R, t = _icp(p, g, row, grey_row, R, t, target, distances)
+        x = np.einsum("nij,nj->ni", R[row], p) + t[row]
+        score, share, rms = target.score(x, g, row, len(R), sigma)
+        if cap == fine_points:
+            break
+        best = rank_in_group(ps[pair], -score) < keep
+        pair, R, t, grey_row = pair[best], R[best], t[best], grey_row[best]
+    top = argmin_by(ps[pair], -score, ns)
+    has = top >= 0
+    best = top[has]
+    out.R[has], out.t[has], out.score[has] = R[best], t[best], score[best]
+    out.inliers[has], out.rmse[has] = share[best], rms[best]
+    out.found[has] = True
+    return out

@@ -1,0 +1,101 @@
+"""Many-start registration of small rigid objects (boulders)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from dvf_geo.config import ConfigError, FineConfig, RunConfig, validate
+from dvf_geo.objects import (component_pairs, register_objects, rotation_grid, standard_grey,
+                             vote_translations)
+
+
+def _rock(rng: np.random.Generator, n: int = 600) -> tuple[np.ndarray, np.ndarray]:
+    """Points on a bumpy, flattened ball of radius ~2 m, and a grey texture on it."""
+    v = rng.standard_normal((n, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    bump = 0.15 * np.sin(3 * v[:, 0] + 1.0) * np.cos(2 * v[:, 1]) + 0.1 * np.sin(4 * v[:, 2])
+    xyz = v * (2.0 * (1 + bump))[:, None] * [1.0, 0.9, 0.7]
+    grey = 0.5 + 0.2 * np.sin(5 * v[:, 0]) * np.sin(4 * v[:, 1] + 2 * v[:, 2])
+    return xyz, grey
+
+
+def test_rotation_grid_holds_identity_and_stays_within_the_largest_turn():
+    R = rotation_grid(10.0, 35.0)
+    angles = np.rad2deg(np.linalg.norm(Rotation.from_matrix(R).as_rotvec(), axis=1))
+    assert angles.max() <= 35.0 + 1e-6
+    assert np.isclose(angles, 0).sum() == 1
+    assert len(R) == 179
+    assert len(rotation_grid(10.0, 0.0)) == 1
+
+
+def test_standard_grey_is_robust_and_handles_missing_grey():
+    g = np.r_[np.linspace(0.4, 0.6, 99), 50.0]            # one wild value
+    z = standard_grey(g, len(g))
+    assert abs(np.median(z)) < 1e-9 and np.abs(z[:99]).max() < 2.0
+    np.testing.assert_allclose(standard_grey(2 * g + 1, len(g)), z)   # gain and offset
+    assert not standard_grey(None, 5).any()
+
+
+def test_component_pairs_respect_distance_and_size():
+    cs = np.array([[0.0, 0, 0], [20.0, 0, 0]])
+    ct = np.array([[3.0, 0, 0], [5.0, 0, 0], [1.0, 0, 0], [40.0, 0, 0]])
+    ps, pt = component_pairs(cs, np.array([100.0, 100.0]), ct,
+                             np.array([100.0, 120.0, 1000.0, 100.0]), 10.0, 3.0, 3)
+    assert sorted(zip(ps.tolist(), pt.tolist())) == [(0, 0), (0, 1)]   # 2 too big, 3 far
+
+
+def test_vote_translations_find_the_translation_of_the_right_turn():
+    rng = np.random.default_rng(1)
+    R = rotation_grid(10.0, 20.0)
+    true_h = 7
+    p = rng.uniform(-2, 2, (40, 3))
+    q = p @ R[true_h].T + [2.0, -1.0, 0.5]
+    q[:12] = rng.uniform(-4, 4, (12, 3))                   # 30 % wrong matches
+    lab = np.zeros(40, np.int64)
+    t, votes = vote_translations(np.array([0]), np.array([0]), R, p, q, lab, lab, 0.1, 32, rng)
+    assert votes.shape == (1, len(R))
+    assert np.argmax(votes[0]) == true_h
+    np.testing.assert_allclose(t[0, true_h], [2.0, -1.0, 0.5], atol=1e-9)
+
+
+@pytest.mark.parametrize("use_grey", [False, True])
+def test_register_objects_recovers_a_turned_rock_beside_ground(use_grey):
+    """A rock turned by 22 degrees and moved 2.5 m, its source component holding ground."""
+    rng = np.random.default_rng(3)
+    rock, grey = _rock(rng)
+    ground = np.column_stack([rng.uniform(-3, 3, (250, 2)), np.full(250, -1.3)])
+    R0 = Rotation.from_rotvec(np.deg2rad([12.0, -15.0, 10.0])).as_matrix()
+    t0 = np.array([2.5, -0.8, -0.4])
+    rock2, grey2 = _rock(np.random.default_rng(4))          # other points of the same rock
+    src = np.vstack([rock, ground])
+    tgt = rock2 @ R0.T + t0
+    s_grey = np.r_[grey, np.full(250, 0.3)]
+    lab_s = np.zeros(len(src), np.int64)
+    lab_t = np.zeros(len(tgt), np.int64)
+    out = register_objects(src, standard_grey(s_grey, len(src)), lab_s, tgt,
+                           standard_grey(grey2, len(tgt)), lab_t, 0.15, 10.0,
+                           rotation_grid(10.0, 35.0), 0.3 if use_grey else 0.0,
+                           np.random.default_rng(0))
+    assert out.found[0]
+    moved = rock @ out.R[0].T + out.t[0]
+    err = np.linalg.norm(moved - (rock @ R0.T + t0), axis=1)
+    assert np.median(err) < 0.15
+    assert 0.5 < out.inliers[0] <= 1.0 and out.rmse[0] < 0.15
+
+
+def test_register_objects_without_target_components_finds_nothing():
+    rng = np.random.default_rng(0)
+    rock, grey = _rock(rng, 100)
+    out = register_objects(rock, grey, np.zeros(100, np.int64), rock, grey,
+                           np.full(100, -1, np.int64), 0.15, 10.0, rotation_grid(10.0, 20.0),
+                           0.0, rng)
+    assert not out.found.any() and out.R.shape == (1, 3, 3)
+
+
+def test_object_options_are_validated():
+    with pytest.raises(ConfigError):
+        validate(RunConfig(fine=FineConfig(object_rotation_step_deg=0.0)))
+    with pytest.raises(ConfigError):
+        validate(RunConfig(fine=FineConfig(object_grey_weight=-1.0)))
