@@ -175,9 +175,12 @@ class FineConfig:
     #: up to ``object_max_rotation_deg``; 0 switches it off), matching by position and by
     #: position and grey (``object_grey_weight`` metres per grey standard deviation; see
     #: :mod:`dvf_geo.objects`).
+    #: Components spread wider than ``object_max_radius`` (RMS distance of their points to
+    #: their centre, m) are not objects and are left out.
     object_max_rotation_deg: float = 35.0
     object_rotation_step_deg: float = 10.0
     object_grey_weight: float = 0.3
+    object_max_radius: float = 4.0
 
 
 @dataclass
@@ -324,6 +327,7 @@ def validate(cfg: RunConfig) -> None:
         (cfg.fine.object_max_rotation_deg >= 0, "fine.object_max_rotation_deg must be >= 0"),
         (cfg.fine.object_rotation_step_deg > 0, "fine.object_rotation_step_deg must be > 0"),
         (cfg.fine.object_grey_weight >= 0, "fine.object_grey_weight must be >= 0"),
+        (cfg.fine.object_max_radius > 0, "fine.object_max_radius must be > 0"),
         (cfg.images.per_tile >= 0, "images.per_tile must be >= 0"),
         (min(cfg.images.crop_size) >= 64, "images.crop_size must be at least 64 pixels"),
         (0 <= cfg.images.crop_overlap < 1, "images.crop_overlap must be in [0, 1)"),

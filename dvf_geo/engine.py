@@ -386,7 +386,7 @@ def _objects(src: _Epoch, tgt: _Epoch, lab_s: np.ndarray, lab_t: np.ndarray, poi
         rotation_grid(fc.object_rotation_step_deg, fc.object_max_rotation_deg),
         fc.object_grey_weight if use_grey else 0.0, rng,
         (src.ds.xyz[matches.src], tgt.ds.xyz[matches.tgt], lab_s[matches.src],
-         lab_t[matches.tgt]))
+         lab_t[matches.tgt]), fc.object_max_radius)
     cand = np.flatnonzero(lab_s >= 0)
     cand = cand[obj.found[lab_s[cand]]]
     c = lab_s[cand]

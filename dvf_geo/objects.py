@@ -56,11 +56,15 @@ def standard_grey(grey: np.ndarray | None, n: int) -> np.ndarray:
     return (g - np.median(g)) / max(mad, 1e-6)
 
 
-def _centres(lab: np.ndarray, xyz: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    inside = lab >= 0
-    w = np.bincount(lab[inside], minlength=n).astype(np.float64)
-    c = np.column_stack([np.bincount(lab[inside], xyz[inside, k], minlength=n) for k in range(3)])
-    return c / np.maximum(w, 1)[:, None], w
+def _centres(lab: np.ndarray, xyz: np.ndarray, n: int):
+    """Per component: centre, number of points and RMS distance of its points to the centre."""
+    inside = np.flatnonzero(lab >= 0)
+    g = lab[inside]
+    w = np.bincount(g, minlength=n).astype(np.float64)
+    c = np.column_stack([np.bincount(g, xyz[inside, k], minlength=n) for k in range(3)])
+    c = c.astype(np.float64) / np.maximum(w, 1)[:, None]
+    spread = np.bincount(g, np.sum((xyz[inside] - c[g]) ** 2, axis=1), minlength=n)
+    return c, w, np.sqrt(spread / np.maximum(w, 1))
 
 
 def component_pairs(cs: np.ndarray, ws: np.ndarray, ct: np.ndarray, wt: np.ndarray,
@@ -167,14 +171,16 @@ def vote_translations(ps: np.ndarray, pt: np.ndarray, rotations: np.ndarray,
     have[m_pair, rank] = True
     p, q = np.zeros((P, M, 3)), np.zeros((P, M, 3))
     p[m_pair, rank], q[m_pair, rank] = match_s[m_idx], match_t[m_idx]
-    prop = q[:, None] - np.einsum("hij,pmj->phmi", rotations, p)             # (P, H, M, 3)
-    close = np.linalg.norm(prop[:, :, :, None] - prop[:, :, None], axis=-1) <= tolerance
-    close &= have[:, None, :, None] & have[:, None, None, :]
-    count = close.sum(axis=-1)                                               # (P, H, M)
-    best = np.argmax(count, axis=-1)
-    agree = np.take_along_axis(close, best[..., None, None], axis=2)[:, :, 0]  # (P, H, M)
-    votes = agree.sum(axis=-1)
-    t = (agree[..., None] * prop).sum(axis=2) / np.maximum(votes, 1)[..., None]
+    step = max(1, 2_000_000 // (H * M * M))               # pairs per block: bounded memory
+    for a in range(0, P, step):
+        b = slice(a, a + step)
+        prop = q[b, None] - np.einsum("hij,pmj->phmi", rotations, p[b])      # (p, H, M, 3)
+        close = np.linalg.norm(prop[:, :, :, None] - prop[:, :, None], axis=-1) <= tolerance
+        close &= have[b, None, :, None] & have[b, None, None, :]
+        best = np.argmax(close.sum(axis=-1), axis=-1)                        # (p, H)
+        agree = np.take_along_axis(close, best[..., None, None], axis=2)[:, :, 0]
+        votes[b] = agree.sum(axis=-1)
+        t[b] = (agree[..., None] * prop).sum(axis=2) / np.maximum(votes[b], 1)[..., None]
     return t, votes
 
 
@@ -211,7 +217,7 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
                      tgt_xyz: np.ndarray, tgt_grey: np.ndarray, tgt_lab: np.ndarray,
                      resolution: float, max_displacement: float, rotations: np.ndarray,
                      grey_weight: float, rng: np.random.Generator, matches=None,
-                     per_source: int = 3,
+                     max_radius: float = 4.0, per_source: int = 3,
                      size_ratio: float = 3.0, coarse_points: int = 64,
                      fine_points: int = 512, keep: int = 4) -> ObjectMotions:
     """Register every source component onto nearby target components from many starts.
@@ -231,6 +237,9 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
         (H, 3, 3) start rotations (:func:`rotation_grid`).
     grey_weight
         Metres per grey standard deviation when matching by position and grey (0: never).
+    max_radius
+        Components whose points lie farther than this from their centre (RMS, m) are not
+        objects and are left out.
     per_source, size_ratio
         Target components tried per source component, and their largest size ratio.
     matches
@@ -246,9 +255,11 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
     nt = int(tgt_lab.max()) + 1 if len(tgt_lab) else 0
     out = ObjectMotions(np.tile(np.eye(3), (ns, 1, 1)), np.zeros((ns, 3)), np.zeros(ns),
                         np.zeros(ns), np.full(ns, np.nan), np.zeros(ns, bool))
-    cs, ws = _centres(src_lab, src_xyz, ns)
-    ct, wt = _centres(tgt_lab, tgt_xyz, nt)
+    cs, ws, rs = _centres(src_lab, src_xyz, ns)
+    ct, wt, rt = _centres(tgt_lab, tgt_xyz, nt)
     ps, pt = component_pairs(cs, ws, ct, wt, max_displacement, size_ratio, per_source)
+    small = (rs[ps] <= max_radius) & (rt[pt] <= max_radius)      # objects, not hillsides
+    ps, pt = ps[small], pt[small]
     if len(ps) == 0:
         return out
     inside = tgt_lab >= 0
