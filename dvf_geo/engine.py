@@ -18,7 +18,7 @@ from .descriptors import keypoints, make_descriptor
 from .fine import Anchors, ambiguity, apply, icp, ransac
 from .groups import argmin_by, rank_in_group
 from .integrate import integrate_levels, local_motion_selection, window_residual
-from .objects import register_objects, rotation_grid, standard_grey
+from .objects import adopt_object_motions, register_components
 from .partition import partition
 from .progress import silent
 from .refine import madd, madd_accept
@@ -365,40 +365,23 @@ def _unexplained(src: _Epoch, tgt: _Epoch, estimated: np.ndarray, R: np.ndarray,
 
 
 def _objects(src: _Epoch, tgt: _Epoch, lab_s: np.ndarray, lab_t: np.ndarray, points: tuple,
-             matches: PointMatches, out: dict, resid: np.ndarray, args: tuple, tgt_args: tuple, cfg: RunConfig,
-             rng: np.random.Generator) -> int:
+             matches: PointMatches, out: dict, resid: np.ndarray, args: tuple, tgt_args: tuple,
+             cfg: RunConfig, rng: np.random.Generator) -> int:
     """Give component voxels the many-start object motion where it fits them better.
 
     Updates ``out`` and the voxels' window residuals ``resid`` in place; returns how many
-    voxels took the object motion.
+    voxels took the object motion (see :func:`dvf_geo.objects.adopt_object_motions`).
     """
-    fc = cfg.fine
-    if fc.object_max_rotation_deg <= 0 or not (lab_s >= 0).any() or not (lab_t >= 0).any():
+    if cfg.fine.object_max_rotation_deg <= 0 or not (lab_s >= 0).any() \
+            or not (lab_t >= 0).any():
         return 0
-    s_xyz, s_grey, t_xyz, t_grey = points
-    use_grey = s_grey is not None and t_grey is not None and fc.object_grey_weight > 0
-    res = src.ds.size / cfg.sampling.voxel_factor
-    obj = register_objects(
-        s_xyz, standard_grey(s_grey if use_grey else None, len(s_xyz)),
-        lab_s[src.ds.point_voxel], t_xyz,
-        standard_grey(t_grey if use_grey else None, len(t_xyz)), lab_t[tgt.ds.point_voxel],
-        res, cfg.max_displacement,
-        rotation_grid(fc.object_rotation_step_deg, fc.object_max_rotation_deg),
-        fc.object_grey_weight if use_grey else 0.0, rng,
+    obj = register_components(
+        points, (lab_s[src.ds.point_voxel], lab_t[tgt.ds.point_voxel]),
         (src.ds.xyz[matches.src], tgt.ds.xyz[matches.tgt], lab_s[matches.src],
-         lab_t[matches.tgt]), fc.object_max_radius)
-    cand = np.flatnonzero(lab_s >= 0)
-    cand = cand[obj.found[lab_s[cand]]]
-    c = lab_s[cand]
-    r_obj = window_residual(*args, cand, obj.R[c], obj.t[c], *tgt_args)
-    better = r_obj < resid[cand]
-    cand, c = cand[better], c[better]
-    out["R"][cand], out["t"][cand], out["patch"][cand] = obj.R[c], obj.t[c], c
-    out["madd"][cand], out["rmse"][cand], out["frac"][cand] = np.nan, obj.rmse[c], obj.inliers[c]
-    out["anchored"][cand] = False
-    out["valid"][cand] = True
-    resid[cand] = r_obj[better]
-    return len(cand)
+         lab_t[matches.tgt]), src.ds.size / cfg.sampling.voxel_factor, cfg.max_displacement,
+        cfg.fine, rng)
+    return adopt_object_motions(obj, lab_s, out, resid,
+                                lambda c, R, t: window_residual(*args, c, R, t, *tgt_args))
 
 
 def _expand(ptr: np.ndarray, groups: np.ndarray, cap: int | None = None):

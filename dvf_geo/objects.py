@@ -297,3 +297,54 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
     out.inliers[has], out.rmse[has] = share[best], rms[best]
     out.found[has] = True
     return out
+
+
+def register_components(points: tuple, labels: tuple, matches: tuple, resolution: float,
+                        max_displacement: float, fc, rng: np.random.Generator) -> ObjectMotions:
+    """:func:`register_objects` with the options of a :class:`dvf_geo.config.FineConfig`.
+
+    ``points`` holds (source xyz, source grey or None, target xyz, target grey or None),
+    ``labels`` the component label of every source and target point.
+    """
+    s_xyz, s_grey, t_xyz, t_grey = points
+    use_grey = s_grey is not None and t_grey is not None and fc.object_grey_weight > 0
+    return register_objects(
+        s_xyz, standard_grey(s_grey if use_grey else None, len(s_xyz)), labels[0], t_xyz,
+        standard_grey(t_grey if use_grey else None, len(t_xyz)), labels[1], resolution,
+        max_displacement, rotation_grid(fc.object_rotation_step_deg, fc.object_max_rotation_deg),
+        fc.object_grey_weight if use_grey else 0.0, rng, matches, fc.object_max_radius)
+
+
+def adopt_object_motions(obj: ObjectMotions, lab: np.ndarray, out: dict, resid: np.ndarray,
+                         residual) -> int:
+    """Give each component voxel its component's object motion where that fits it better.
+
+    Parameters
+    ----------
+    obj
+        Per component motions; ``lab`` (V,) the component of each voxel (-1: none).
+    out
+        Per-voxel motions (``R``, ``t``, ``patch``, ``madd``, ``rmse``, ``frac``,
+        ``anchored``, ``valid``), updated in place.
+    resid
+        (V,) window residual of each voxel under its motion in ``out`` (inf: none), updated.
+    residual
+        ``residual(voxels, R, t)``: window residuals of voxels under motions.
+
+    Returns
+    -------
+    int
+        How many voxels took the object motion.
+    """
+    cand = np.flatnonzero(lab >= 0)
+    cand = cand[obj.found[lab[cand]]]
+    c = lab[cand]
+    r_obj = residual(cand, obj.R[c], obj.t[c])
+    better = r_obj < resid[cand]
+    cand, c = cand[better], c[better]
+    out["R"][cand], out["t"][cand], out["patch"][cand] = obj.R[c], obj.t[c], c
+    out["madd"][cand], out["rmse"][cand], out["frac"][cand] = np.nan, obj.rmse[c], obj.inliers[c]
+    out["anchored"][cand] = False
+    out["valid"][cand] = True
+    resid[cand] = r_obj[better]
+    return len(cand)
