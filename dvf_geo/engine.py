@@ -16,7 +16,7 @@ from .coarse3d import PointMatches, centroids, feature_matches, patch_candidates
 from .config import RunConfig
 from .descriptors import keypoints, make_descriptor
 from .fine import Anchors, ambiguity, apply, icp, ransac
-from .groups import argmin_by, rank_in_group
+from .groups import argmin_by, expand_groups, pair_of_matches, rank_in_group
 from .integrate import integrate_levels, local_motion_selection, window_residual
 from .objects import adopt_object_motions, register_components
 from .partition import partition
@@ -103,20 +103,6 @@ class _Hypotheses:
     def arrays(self):
         return (np.concatenate(self.patch), np.concatenate(self.R), np.concatenate(self.t),
                 np.concatenate(self.madd))
-
-
-def _pair_of_matches(pair_s: np.ndarray, pair_t: np.ndarray, ms: np.ndarray, mt: np.ndarray,
-                     nt: int) -> tuple[np.ndarray, np.ndarray]:
-    """For point matches with patch labels (ms, mt): (their patch pair, match index)."""
-    if len(pair_s) == 0 or len(ms) == 0:
-        e = np.zeros(0, np.int64)
-        return e, e
-    ckey = pair_s * nt + pair_t
-    order = np.argsort(ckey)
-    mkey = ms * nt + mt
-    pos = np.minimum(np.searchsorted(ckey[order], mkey), len(order) - 1)
-    inside = np.flatnonzero((ms >= 0) & (mt >= 0) & (ckey[order][pos] == mkey))
-    return order[pos[inside]], inside
 
 
 def normal_spread(labels: np.ndarray, normals: np.ndarray, n: int) -> np.ndarray:
@@ -214,7 +200,7 @@ def _level(src: _Epoch, tgt: _Epoch, lab_s: np.ndarray, lab_t: np.ndarray, name:
     #    the point matches of both sources inside them
     pair_s, pair_t = _coarse_pairs(cand, lab_s, lab_t, pm.lifted, cfg, st)
     nc = len(pair_s)
-    g, mi = _pair_of_matches(pair_s, pair_t, lab_s[pm.src], lab_t[pm.tgt], nt)
+    g, mi = pair_of_matches(pair_s, pair_t, lab_s[pm.src], lab_t[pm.tgt], nt)
     p, q = pm.p[mi], pm.q[mi]
     enough = np.bincount(g, minlength=nc) >= fc.min_matches
     m_val = np.full(nc, np.nan)
@@ -384,16 +370,6 @@ def _objects(src: _Epoch, tgt: _Epoch, lab_s: np.ndarray, lab_t: np.ndarray, poi
                                 lambda c, R, t: window_residual(*args, c, R, t, *tgt_args))
 
 
-def _expand(ptr: np.ndarray, groups: np.ndarray, cap: int | None = None):
-    """Rows of sorted elements of each group: (row's group slot, element position)."""
-    size = ptr[groups + 1] - ptr[groups]
-    if cap is not None:
-        size = np.minimum(size, cap)
-    h = np.repeat(np.arange(len(groups)), size)
-    start = np.repeat(np.cumsum(size) - size, size)
-    return h, np.repeat(ptr[groups], size) + np.arange(len(h)) - start
-
-
 class _Scorer:
     """Keeps the best motion of every source patch, scoring hypotheses by a short ICP.
 
@@ -437,13 +413,13 @@ class _Scorer:
         """The lifted image matches of each hypothesis' patch (at most ``cap`` each)."""
         if self.lifted is None:
             return None
-        h, pos = _expand(self.aptr, patch, cap)
+        h, pos = expand_groups(self.aptr, patch, cap)
         return Anchors(self.lifted[0][pos], self.lifted[1][pos], h, self.anchor_weight,
                        self.anchor_threshold)
 
     def score(self, patch, R, t, madd_values) -> None:
         """Refine hypotheses (patch, R, t) by 5 ICP iterations; keep the best per patch."""
-        h, pos = _expand(self.ptr, patch)
+        h, pos = expand_groups(self.ptr, patch)
         pts = self.sample[pos]
         anchors = self.anchors(patch)
         R2, t2, frac, rmse = icp(self.xyz[pts], h, R, t, self.tree, self.tgt, 5, self.dist,

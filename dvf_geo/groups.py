@@ -27,3 +27,27 @@ def rank_in_group(group: np.ndarray, key: np.ndarray) -> np.ndarray:
     rank = np.empty(len(group), dtype=np.int64)
     rank[order] = np.arange(len(group)) - first
     return rank
+
+
+def pair_of_matches(pair_s: np.ndarray, pair_t: np.ndarray, ms: np.ndarray, mt: np.ndarray,
+                    nt: int) -> tuple[np.ndarray, np.ndarray]:
+    """For point matches with patch labels (ms, mt): (their patch pair, match index)."""
+    if len(pair_s) == 0 or len(ms) == 0:
+        e = np.zeros(0, np.int64)
+        return e, e
+    ckey = pair_s * nt + pair_t
+    order = np.argsort(ckey)
+    mkey = ms * nt + mt
+    pos = np.minimum(np.searchsorted(ckey[order], mkey), len(order) - 1)
+    inside = np.flatnonzero((ms >= 0) & (mt >= 0) & (ckey[order][pos] == mkey))
+    return order[pos[inside]], inside
+
+
+def expand_groups(ptr: np.ndarray, groups: np.ndarray, cap: int | None = None):
+    """Rows of sorted elements of each group: (row's group slot, element position)."""
+    size = ptr[groups + 1] - ptr[groups]
+    if cap is not None:
+        size = np.minimum(size, cap)
+    h = np.repeat(np.arange(len(groups)), size)
+    start = np.repeat(np.cumsum(size) - size, size)
+    return h, np.repeat(ptr[groups], size) + np.arange(len(h)) - start

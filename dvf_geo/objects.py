@@ -20,8 +20,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from .coarse3d import centroids
 from .fine import kabsch
-from .groups import argmin_by, rank_in_group
+from .groups import argmin_by, expand_groups, pair_of_matches, rank_in_group
 
 
 @dataclass
@@ -61,8 +62,7 @@ def _centres(lab: np.ndarray, xyz: np.ndarray, n: int):
     inside = np.flatnonzero(lab >= 0)
     g = lab[inside]
     w = np.bincount(g, minlength=n).astype(np.float64)
-    c = np.column_stack([np.bincount(g, xyz[inside, k], minlength=n) for k in range(3)])
-    c = c.astype(np.float64) / np.maximum(w, 1)[:, None]
+    c = centroids(lab, xyz, n)
     spread = np.bincount(g, np.sum((xyz[inside] - c[g]) ** 2, axis=1), minlength=n)
     return c, w, np.sqrt(spread / np.maximum(w, 1))
 
@@ -119,9 +119,10 @@ class _Target:
         s = np.exp(-(d / sigma) ** 2)
         near = d <= 1.5 * sigma
         count = np.maximum(np.bincount(row, minlength=n), 1)
-        share = np.bincount(row, near, minlength=n) / count
+        n_near = np.bincount(row, near, minlength=n)
         rms = np.sqrt(np.bincount(row, np.where(near, d, 0.0) ** 2, minlength=n)
-                      / np.maximum(np.bincount(row, near, minlength=n), 1))
+                      / np.maximum(n_near, 1))
+        share = n_near / count
         if self.tree4 is not None:
             d4, _ = self.tree4.query(np.column_stack([x, self.weight * g]),
                                      distance_upper_bound=4 * sigma, workers=-1)
@@ -154,14 +155,7 @@ def vote_translations(ps: np.ndarray, pt: np.ndarray, rotations: np.ndarray,
     P, H = len(ps), len(rotations)
     t, votes = np.zeros((P, H, 3)), np.zeros((P, H), np.int64)
     nt = int(max(pt.max(initial=-1), mt.max(initial=-1))) + 1
-    key_pair = ps * nt + pt
-    order = np.argsort(key_pair)
-    inside = (ms >= 0) & (mt >= 0)
-    key = ms[inside] * nt + mt[inside]
-    pos = np.minimum(np.searchsorted(key_pair[order], key), max(P - 1, 0))
-    hit = key_pair[order][pos] == key
-    m_idx = np.flatnonzero(inside)[hit]
-    m_pair = order[pos[hit]]
+    m_pair, m_idx = pair_of_matches(ps, pt, ms, mt, nt)
     rank = rank_in_group(m_pair, rng.random(len(m_pair)))
     m_idx, m_pair, rank = m_idx[rank < cap], m_pair[rank < cap], rank[rank < cap]
     if len(m_idx) == 0:
@@ -206,11 +200,8 @@ def _rows(lab: np.ndarray, starts: np.ndarray, cap: int, rng: np.random.Generato
     inside = np.flatnonzero(lab >= 0)
     pick = inside[rank_in_group(lab[inside], rng.random(len(inside))) < cap]
     pick = pick[np.argsort(lab[pick], kind="stable")]
-    ptr = np.searchsorted(lab[pick], np.arange(lab.max() + 2))
-    size = ptr[starts + 1] - ptr[starts]
-    row = np.repeat(np.arange(len(starts)), size)
-    first = np.repeat(np.cumsum(size) - size, size)
-    return pick[np.repeat(ptr[starts], size) + np.arange(len(row)) - first], row
+    row, pos = expand_groups(np.searchsorted(lab[pick], np.arange(lab.max() + 2)), starts)
+    return pick[pos], row
 
 
 def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndarray,
