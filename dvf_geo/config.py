@@ -181,6 +181,10 @@ class FineConfig:
     object_rotation_step_deg: float = 10.0
     object_grey_weight: float = 0.3
     object_max_radius: float = 4.0
+    #: An object voxel's motion fits if its window (see ``max_rmse_ratio``) does without
+    #: its ``object_window_trim`` worst points: where an object turned, some of its
+    #: points turned out of sight.
+    object_window_trim: int = 2
 
 
 @dataclass
@@ -328,6 +332,7 @@ def validate(cfg: RunConfig) -> None:
         (cfg.fine.object_rotation_step_deg > 0, "fine.object_rotation_step_deg must be > 0"),
         (cfg.fine.object_grey_weight >= 0, "fine.object_grey_weight must be >= 0"),
         (cfg.fine.object_max_radius > 0, "fine.object_max_radius must be > 0"),
+        (0 <= cfg.fine.object_window_trim <= 8, "fine.object_window_trim must be in 0..8"),
         (cfg.images.per_tile >= 0, "images.per_tile must be >= 0"),
         (min(cfg.images.crop_size) >= 64, "images.crop_size must be at least 64 pixels"),
         (0 <= cfg.images.crop_overlap < 1, "images.crop_overlap must be in [0, 1)"),

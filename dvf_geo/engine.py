@@ -339,28 +339,33 @@ def _unexplained(src: _Epoch, tgt: _Epoch, estimated: np.ndarray, R: np.ndarray,
     resid[got] = window_residual(*args, got, out["R"][got], out["t"][got], *tgt_args)
     taken = _objects(src, tgt, lab_s, lab_t, points, matches, out, resid, args, tgt_args,
                      cfg, rng)
+    # an object voxel fits without its window's worst few points: where the object
+    # turned, some of them turned out of sight
+    test = resid.copy()
+    test[taken] = window_residual(*args, taken, out["R"][taken], out["t"][taken], *tgt_args,
+                                  trim=fc.object_window_trim)
     got = np.flatnonzero(out["valid"])
-    unfit = resid[got] > limit
+    unfit = test[got] > limit
     out["valid"][got[unfit]] = False
     stats["unexplained"].update({"source_voxels": int((lab_s >= 0).sum()),
                                  "target_voxels": int((lab_t >= 0).sum()),
                                  "point_matches": len(matches),
-                                 "object_voxels": taken,
+                                 "object_voxels": len(taken),
                                  "refused_voxels": int(unfit.sum())})
     return out
 
 
 def _objects(src: _Epoch, tgt: _Epoch, lab_s: np.ndarray, lab_t: np.ndarray, points: tuple,
              matches: PointMatches, out: dict, resid: np.ndarray, args: tuple, tgt_args: tuple,
-             cfg: RunConfig, rng: np.random.Generator) -> int:
+             cfg: RunConfig, rng: np.random.Generator) -> np.ndarray:
     """Give component voxels the many-start object motion where it fits them better.
 
-    Updates ``out`` and the voxels' window residuals ``resid`` in place; returns how many
-    voxels took the object motion (see :func:`dvf_geo.objects.adopt_object_motions`).
+    Updates ``out`` and the voxels' window residuals ``resid`` in place; returns the
+    voxels that took the object motion (see :func:`dvf_geo.objects.adopt_object_motions`).
     """
     if cfg.fine.object_max_rotation_deg <= 0 or not (lab_s >= 0).any() \
             or not (lab_t >= 0).any():
-        return 0
+        return np.zeros(0, np.int64)
     obj = register_components(
         points, (lab_s[src.ds.point_voxel], lab_t[tgt.ds.point_voxel]),
         (src.ds.xyz[matches.src], tgt.ds.xyz[matches.tgt], lab_s[matches.src],

@@ -128,7 +128,7 @@ def ransac(p: np.ndarray, q: np.ndarray, group: np.ndarray, n: int, iterations: 
     return R, t, inl
 
 
-def _plane_step(x: np.ndarray, q: np.ndarray, nq: np.ndarray, group: np.ndarray, n: int,
+def plane_step(x: np.ndarray, q: np.ndarray, nq: np.ndarray, group: np.ndarray, n: int,
                 w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One linearised point-to-plane step per group: (dR, dt, ok) about group centroids."""
     W = np.bincount(group, w, minlength=n)
@@ -249,7 +249,7 @@ def icp(src: np.ndarray, group: np.ndarray, R: np.ndarray, t: np.ndarray, tree: 
                 qs = np.vstack([qs, np.tile(anchors.q, (3, 1))])
                 ns = np.vstack([ns, np.repeat(_AXES, m, axis=0)])
                 gs, ws = np.r_[gs, np.tile(anchors.group, 3)], np.r_[ws, np.tile(wa, 3)]
-            dR, dt, ok = _plane_step(xs, qs, ns, gs, n, ws)
+            dR, dt, ok = plane_step(xs, qs, ns, gs, n, ws)
             R2 = np.einsum("nij,njk->nik", dR, R)
             t2 = np.einsum("nij,nj->ni", dR, t) + dt
         R[ok], t[ok] = R2[ok], t2[ok]

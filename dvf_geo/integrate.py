@@ -113,12 +113,13 @@ def local_motion_selection(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarra
 def window_residual(xyz: np.ndarray, neighbours: np.ndarray, centre: np.ndarray,
                     R: np.ndarray, t: np.ndarray, tree, tgt: np.ndarray,
                     tgt_normals: np.ndarray, inlier_distance: float,
-                    window: int = 8) -> np.ndarray:
+                    window: int = 8, trim: int = 0) -> np.ndarray:
     """Mean distance to the target's tangent planes of a voxel and its nearest voxels.
 
     Each ``centre`` voxel's window (itself and its ``window`` nearest voxels) is moved by
     the motion (``R``, ``t``) of that row; a point farther than ``inlier_distance`` from
-    every target voxel counts as that distance.
+    every target voxel counts as that distance. ``trim``: the window's that many worst
+    points are left out of the mean.
 
     Returns
     -------
@@ -131,4 +132,7 @@ def window_residual(xyz: np.ndarray, neighbours: np.ndarray, centre: np.ndarray,
     d, j = tree.query(moved, k=1, workers=-1)
     res = np.abs(np.einsum("ij,ij->i", moved - tgt[j], tgt_normals[j]))
     res = np.where(d <= inlier_distance, res, inlier_distance)
-    return res.reshape(len(centre), w + 1).mean(axis=1)
+    res = res.reshape(len(centre), w + 1)
+    if trim > 0:
+        res = np.sort(res, axis=1)[:, :max(w + 1 - trim, 1)]
+    return res.mean(axis=1)

@@ -8,8 +8,10 @@ component of similar size from a grid of start rotations (``rotation_grid``), ea
 refined by point-to-point ICP at full resolution. When both epochs have grey values, half
 of the starts match points by position and grey (``grey_weight`` metres per standard
 deviation of grey): the texture tells apart turns that the rounded shape cannot. A start
-scores by how closely its points meet the target by position plus by position and grey;
-the best few of each component are refined further and the best one kept.
+scores by how closely its points meet the target's tangent planes plus how closely they
+meet it by position and grey; the best few of each component are refined further, ending
+with point-to-plane steps (point-to-point ICP between two samplings of a surface stays
+off by a fraction of the point spacing), and the best one kept.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from .coarse3d import centroids
-from .fine import kabsch
+from .fine import kabsch, plane_step
 from .groups import argmin_by, expand_groups, pair_of_matches, rank_in_group
 
 
@@ -90,13 +92,23 @@ def component_pairs(cs: np.ndarray, ws: np.ndarray, ct: np.ndarray, wt: np.ndarr
     return ps[keep], pt[keep]
 
 
+def pca_normals(xyz: np.ndarray, tree: cKDTree, k: int = 12) -> np.ndarray:
+    """Unit normals (unoriented): the least principal axis of each point's ``k`` nearest."""
+    _, nb = tree.query(xyz, k=min(k, len(xyz)), workers=-1)
+    nbx = xyz[nb.reshape(len(xyz), -1)]
+    nbx = nbx - nbx.mean(axis=1, keepdims=True)
+    return np.linalg.eigh(np.einsum("nki,nkj->nij", nbx, nbx))[1][:, :, 0]
+
+
 class _Target:
-    """Target points of the components, searchable by position and by position and grey."""
+    """Target points of the components, searchable by position and by position and grey,
+    with their normals."""
 
     def __init__(self, xyz: np.ndarray, grey: np.ndarray, weight: float) -> None:
         self.xyz, self.weight = xyz, weight
         self.tree3 = cKDTree(xyz)
         self.tree4 = cKDTree(np.column_stack([xyz, weight * grey])) if weight > 0 else None
+        self.normals = pca_normals(xyz, self.tree3)
 
     def query(self, x: np.ndarray, g: np.ndarray, grey: np.ndarray, bound: float):
         """Nearest target point of each row (``grey``: rows matched by position and grey)."""
@@ -113,11 +125,14 @@ class _Target:
 
     def score(self, x: np.ndarray, g: np.ndarray, row: np.ndarray, n: int,
               sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Per row: mean closeness by position (plus by position and grey if there is
-        grey), the share of points within 1.5 ``sigma`` and their RMS distance."""
-        d, _ = self.tree3.query(x, distance_upper_bound=4 * sigma, workers=-1)
-        s = np.exp(-(d / sigma) ** 2)
+        """Per row: mean closeness to the tangent plane of the nearest target point within
+        1.5 ``sigma`` (at the scale ``sigma / 2``; plus closeness by position and grey if
+        there is grey), the share of points within 1.5 ``sigma`` and their RMS distance."""
+        d, j = self.tree3.query(x, distance_upper_bound=4 * sigma, workers=-1)
         near = d <= 1.5 * sigma
+        j = np.minimum(j, len(self.xyz) - 1)
+        plane = np.abs(np.einsum("ij,ij->i", x - self.xyz[j], self.normals[j]))
+        s = np.where(near, np.exp(-(2 * plane / sigma) ** 2), 0.0)
         count = np.maximum(np.bincount(row, minlength=n), 1)
         n_near = np.bincount(row, near, minlength=n)
         rms = np.sqrt(np.bincount(row, np.where(near, d, 0.0) ** 2, minlength=n)
@@ -179,14 +194,18 @@ def vote_translations(ps: np.ndarray, pt: np.ndarray, rotations: np.ndarray,
 
 
 def _icp(p: np.ndarray, g: np.ndarray, row: np.ndarray, grey_row: np.ndarray, R: np.ndarray,
-         t: np.ndarray, target: _Target, distances: list[float]):
-    """Point-to-point ICP of many rows at once (``row`` maps points to rows)."""
+         t: np.ndarray, target: _Target, distances: list[float], plane: int = 0):
+    """ICP of many rows at once (``row`` maps points to rows), one iteration per
+    correspondence distance: point-to-point, the last ``plane`` ones point-to-plane."""
     n = len(R)
-    for dist in distances:
+    for it, dist in enumerate(distances):
         x = np.einsum("nij,nj->ni", R[row], p) + t[row]
         d, j = target.query(x, g, grey_row[row], dist)
         w = np.isfinite(d).astype(np.float64)
-        dR, dt, ok = kabsch(x, target.xyz[j], row, n, w)
+        if it >= len(distances) - plane:
+            dR, dt, ok = plane_step(x, target.xyz[j], target.normals[j], row, n, w)
+        else:
+            dR, dt, ok = kabsch(x, target.xyz[j], row, n, w)
         dR[~ok], dt[~ok] = np.eye(3), 0.0
         R, t = np.einsum("nij,njk->nik", dR, R), np.einsum("nij,nj->ni", dR, t) + dt
     return R, t
@@ -210,7 +229,8 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
                      grey_weight: float, rng: np.random.Generator, matches=None,
                      max_radius: float = 4.0, per_source: int = 3,
                      size_ratio: float = 3.0, coarse_points: int = 64,
-                     fine_points: int = 512, keep: int = 4) -> ObjectMotions:
+                     fine_points: int = 512, keep: int = 4,
+                     plane_iterations: int = 4) -> ObjectMotions:
     """Register every source component onto nearby target components from many starts.
 
     Parameters
@@ -241,6 +261,8 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
     coarse_points, fine_points, keep
         Points per component in the first ICP of all starts and in the second ICP of the
         ``keep`` best starts per source component.
+    plane_iterations
+        The second ICP's last iterations that are point-to-plane steps.
     """
     ns = int(src_lab.max()) + 1 if len(src_lab) else 0
     nt = int(tgt_lab.max()) + 1 if len(tgt_lab) else 0
@@ -269,12 +291,12 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
         voted = votes[pair, h] >= 3
         t[voted] = tv[pair[voted], h[voted]]
     sigma = resolution
-    stages = ((coarse_points, [3 * sigma] * 3 + [1.5 * sigma] * 3),
-              (fine_points, [1.5 * sigma] * 8))
-    for cap, distances in stages:
+    stages = ((coarse_points, [3 * sigma] * 3 + [1.5 * sigma] * 3, 0),
+              (fine_points, [1.5 * sigma] * 8, plane_iterations))
+    for cap, distances, plane in stages:
         idx, row = _rows(src_lab, ps[pair], cap, rng)
         p, g = src_xyz[idx], src_grey[idx]
-        R, t = _icp(p, g, row, grey_row, R, t, target, distances)
+        R, t = _icp(p, g, row, grey_row, R, t, target, distances, plane)
         x = np.einsum("nij,nj->ni", R[row], p) + t[row]
         score, share, rms = target.score(x, g, row, len(R), sigma)
         if cap == fine_points:
@@ -307,7 +329,7 @@ def register_components(points: tuple, labels: tuple, matches: tuple, resolution
 
 
 def adopt_object_motions(obj: ObjectMotions, lab: np.ndarray, out: dict, resid: np.ndarray,
-                         residual) -> int:
+                         residual) -> np.ndarray:
     """Give each component voxel its component's object motion where that fits it better.
 
     Parameters
@@ -324,8 +346,8 @@ def adopt_object_motions(obj: ObjectMotions, lab: np.ndarray, out: dict, resid: 
 
     Returns
     -------
-    int
-        How many voxels took the object motion.
+    np.ndarray
+        The voxels that took the object motion.
     """
     cand = np.flatnonzero(lab >= 0)
     cand = cand[obj.found[lab[cand]]]
@@ -338,4 +360,4 @@ def adopt_object_motions(obj: ObjectMotions, lab: np.ndarray, out: dict, resid: 
     out["anchored"][cand] = False
     out["valid"][cand] = True
     resid[cand] = r_obj[better]
-    return len(cand)
+    return cand

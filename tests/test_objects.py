@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from dvf_geo.config import ConfigError, FineConfig, RunConfig, validate
-from dvf_geo.objects import (component_pairs, register_objects, rotation_grid, standard_grey,
-                             vote_translations)
+from dvf_geo.integrate import window_residual
+from dvf_geo.objects import (component_pairs, pca_normals, register_objects, rotation_grid,
+                             standard_grey, vote_translations)
 
 
 def _rock(rng: np.random.Generator, n: int = 600) -> tuple[np.ndarray, np.ndarray]:
@@ -83,6 +85,45 @@ def test_register_objects_recovers_a_turned_rock_beside_ground(use_grey):
     err = np.linalg.norm(moved - (rock @ R0.T + t0), axis=1)
     assert np.median(err) < 0.15
     assert 0.5 < out.inliers[0] <= 1.0 and out.rmse[0] < 0.15
+
+
+def test_point_to_plane_steps_end_within_millimetres_where_point_to_point_stays_off():
+    """Two different samplings of one rock: point pairs are never the same surface point."""
+    rock, _ = _rock(np.random.default_rng(5), 2000)
+    rock2, _ = _rock(np.random.default_rng(6), 2000)
+    R0 = Rotation.from_rotvec(np.deg2rad([12.0, -15.0, 10.0])).as_matrix()
+    t0 = np.array([2.5, -0.8, -0.4])
+    lab = np.zeros(2000, np.int64)
+    err = {}
+    for plane in (0, 4):
+        out = register_objects(rock, np.zeros(2000), lab, rock2 @ R0.T + t0, np.zeros(2000),
+                               lab, 0.15, 10.0, rotation_grid(10.0, 35.0), 0.0,
+                               np.random.default_rng(0), plane_iterations=plane)
+        moved = rock @ out.R[0].T + out.t[0]
+        err[plane] = np.median(np.linalg.norm(moved - (rock @ R0.T + t0), axis=1))
+    assert err[4] < 0.01 < 0.02 < err[0]
+
+
+def test_pca_normals_of_a_plane_and_a_sphere():
+    rng = np.random.default_rng(2)
+    plane = np.column_stack([rng.uniform(-1, 1, (300, 2)), np.zeros(300)])
+    n = pca_normals(plane, cKDTree(plane))
+    np.testing.assert_allclose(np.abs(n[:, 2]), 1.0, atol=1e-9)
+    ball = rng.standard_normal((3000, 3))
+    ball /= np.linalg.norm(ball, axis=1, keepdims=True)
+    n = pca_normals(ball, cKDTree(ball))
+    assert np.median(np.abs(np.einsum("ij,ij->i", n, ball))) > 0.99
+
+
+def test_trimmed_window_residual_ignores_the_worst_points():
+    xyz = np.column_stack([np.arange(9.0), np.zeros(9), np.zeros(9)])
+    nbr = np.tile(np.arange(1, 9), (9, 1))
+    tgt = xyz[:7]                       # the last two points have no target any more
+    normals = np.tile([0.0, 0.0, 1.0], (7, 1))
+    args = (xyz, nbr, np.array([0]), np.eye(3)[None], np.zeros((1, 3)), cKDTree(tgt), tgt,
+            normals, 0.5)
+    assert np.isclose(window_residual(*args), 2 * 0.5 / 9)
+    assert window_residual(*args, trim=2) == 0.0
 
 
 def test_register_objects_without_target_components_finds_nothing():
