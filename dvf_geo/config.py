@@ -170,6 +170,10 @@ class FineConfig:
     #: the voxels it fits; these estimates count as level 1 (the finest patches).
     unexplained_patches: bool = True
     residual_edge_factor: float = 2.0
+    #: Estimated voxels whose window residual under their motion is over ``refit_ratio``
+    #: times the fit limit (``max_rmse_ratio`` times the median) count as unexplained
+    #: too, and a motion of the pass replaces theirs where it fits (0: never).
+    refit_ratio: float = 8.0
     #: ... and register each such component as a rigid object onto nearby target
     #: components from a grid of start rotations (steps of ``object_rotation_step_deg``
     #: up to ``object_max_rotation_deg``; 0 switches it off), matching by position and by
@@ -181,9 +185,9 @@ class FineConfig:
     object_rotation_step_deg: float = 10.0
     object_grey_weight: float = 0.3
     object_max_radius: float = 4.0
-    #: An object voxel's motion fits if its window (see ``max_rmse_ratio``) does without
-    #: its ``object_window_trim`` worst points: where an object turned, some of its
-    #: points turned out of sight.
+    #: An object voxel's window residual (see ``max_rmse_ratio``) leaves out its
+    #: ``object_window_trim`` worst points: where an object turned, some of its points
+    #: turned out of sight.
     object_window_trim: int = 2
 
 
@@ -333,6 +337,7 @@ def validate(cfg: RunConfig) -> None:
         (cfg.fine.object_grey_weight >= 0, "fine.object_grey_weight must be >= 0"),
         (cfg.fine.object_max_radius > 0, "fine.object_max_radius must be > 0"),
         (0 <= cfg.fine.object_window_trim <= 8, "fine.object_window_trim must be in 0..8"),
+        (cfg.fine.refit_ratio >= 0, "fine.refit_ratio must be >= 0"),
         (cfg.images.per_tile >= 0, "images.per_tile must be >= 0"),
         (min(cfg.images.crop_size) >= 64, "images.crop_size must be at least 64 pixels"),
         (0 <= cfg.images.crop_overlap < 1, "images.crop_overlap must be in [0, 1)"),

@@ -311,6 +311,17 @@ def _unexplained(src: _Epoch, tgt: _Epoch, estimated: np.ndarray, R: np.ndarray,
     # of the estimated voxels under their own motions (as in local motion selection)
     ref = np.median(window_residual(*args, own, R[own], t[own], *tgt_args)) if len(own) else 0
     limit = fc.max_rmse_ratio * ref
+    # estimated voxels whose window hardly meets the target under their motion (a boulder
+    # inside a patch of ground that kept its place) are unexplained too; a motion of this
+    # pass replaces theirs where it fits
+    refit = np.zeros(len(estimated), bool)
+    if fc.refit_ratio > 0:
+        e = np.flatnonzero(estimated)
+        for w in (0, 8):                          # the voxel alone first: cheaper
+            e = e[window_residual(*args, e, R[e], t[e], *tgt_args, window=w)
+                  > fc.refit_ratio * limit]
+        refit[e] = True
+    estimated = estimated & ~refit
     free = np.flatnonzero(~estimated)
     still = window_residual(*args, free, np.tile(np.eye(3), (len(free), 1, 1)),
                             np.zeros((len(free), 3)), *tgt_args) <= limit
@@ -339,18 +350,15 @@ def _unexplained(src: _Epoch, tgt: _Epoch, estimated: np.ndarray, R: np.ndarray,
     resid[got] = window_residual(*args, got, out["R"][got], out["t"][got], *tgt_args)
     taken = _objects(src, tgt, lab_s, lab_t, points, matches, out, resid, args, tgt_args,
                      cfg, rng)
-    # an object voxel fits without its window's worst few points: where the object
-    # turned, some of them turned out of sight
-    test = resid.copy()
-    test[taken] = window_residual(*args, taken, out["R"][taken], out["t"][taken], *tgt_args,
-                                  trim=fc.object_window_trim)
     got = np.flatnonzero(out["valid"])
-    unfit = test[got] > limit
+    unfit = resid[got] > limit
     out["valid"][got[unfit]] = False
+    out["refit"] = refit
     stats["unexplained"].update({"source_voxels": int((lab_s >= 0).sum()),
                                  "target_voxels": int((lab_t >= 0).sum()),
                                  "point_matches": len(matches),
                                  "object_voxels": len(taken),
+                                 "refit_voxels": int(refit.sum()),
                                  "refused_voxels": int(unfit.sum())})
     return out
 
@@ -362,6 +370,8 @@ def _objects(src: _Epoch, tgt: _Epoch, lab_s: np.ndarray, lab_t: np.ndarray, poi
 
     Updates ``out`` and the voxels' window residuals ``resid`` in place; returns the
     voxels that took the object motion (see :func:`dvf_geo.objects.adopt_object_motions`).
+    An object voxel's residual leaves out its window's ``object_window_trim`` worst
+    points: where the object turned, some of them turned out of sight.
     """
     if cfg.fine.object_max_rotation_deg <= 0 or not (lab_s >= 0).any() \
             or not (lab_t >= 0).any():
@@ -372,7 +382,8 @@ def _objects(src: _Epoch, tgt: _Epoch, lab_s: np.ndarray, lab_t: np.ndarray, poi
          lab_t[matches.tgt]), src.ds.size / cfg.sampling.voxel_factor, cfg.max_displacement,
         cfg.fine, rng)
     return adopt_object_motions(obj, lab_s, out, resid,
-                                lambda c, R, t: window_residual(*args, c, R, t, *tgt_args))
+                                lambda c, R, t: window_residual(*args, c, R, t, *tgt_args,
+                                                                trim=cfg.fine.object_window_trim))
 
 
 class _Scorer:
@@ -568,7 +579,7 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
         with timer.stage("unexplained"):
             r = _unexplained(src, tgt, chosen_v > 0, vox["R"], vox["t"], pm, tree, cfg, rng,
                              stats, focus, (s_local, src_grey, t_local, tgt_grey))
-            sel = (chosen_v == 0) & r["valid"]
+            sel = ((chosen_v == 0) | r["refit"]) & r["valid"]
             offset = int(vox["patch"].max()) + 1          # patch ids apart from the levels'
             for f in _VOXEL_FIELDS:
                 vox[f][sel] = r[f][sel]
