@@ -44,14 +44,17 @@ def test_unexplained_target_is_what_no_moved_estimate_reaches():
 
 
 def test_unexplained_patches_only_add_estimates(tiny_scene):
-    """The pass fills voxels the levels left empty; it never changes their estimates."""
+    """Without refits, the pass fills voxels the levels left empty and changes no estimate;
+    with them, it changes only a few estimates, to its own (level 1) motions."""
     src, tgt = read_points(tiny_scene / "source.laz"), read_points(tiny_scene / "target.laz")
-    runs = [estimate_tile(src.xyz, tgt.xyz, RunConfig(fine=FineConfig(unexplained_patches=u)),
-                          src.grey, tgt.grey) for u in (False, True)]
-    off, on = runs
+    runs = [estimate_tile(src.xyz, tgt.xyz,
+                          RunConfig(fine=FineConfig(unexplained_patches=u, refit_ratio=r)),
+                          src.grey, tgt.grey) for u, r in ((False, 0.0), (True, 0.0), (True, 8.0))]
+    off, on, refit = runs
     assert "unexplained" not in off.stats
     st = on.stats["unexplained"]
     assert st["source_voxels"] > 0 and st["target_voxels"] > 0 and st["source_patches"] > 0
+    assert st["refit_voxels"] == 0
     had = off.level > 0
     np.testing.assert_array_equal(on.displacement[had], off.displacement[had])
     np.testing.assert_array_equal(on.level[had], off.level[had])
@@ -59,3 +62,7 @@ def test_unexplained_patches_only_add_estimates(tiny_scene):
     assert set(np.unique(on.level[added])) <= {1}
     assert np.isfinite(on.displacement[added]).all() and np.isfinite(on.residual[added]).all()
     assert "refused_voxels" in st and "point_matches" in st
+    changed = had & np.any(refit.displacement != off.displacement, axis=1)
+    assert changed.mean() < 0.02
+    assert set(np.unique(refit.level[changed])) <= {1}
+    assert not changed.any() or refit.stats["unexplained"]["refit_voxels"] > 0
