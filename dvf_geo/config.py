@@ -182,7 +182,7 @@ class FineConfig:
     #: Components spread wider than ``object_max_radius`` (RMS distance of their points to
     #: their centre, m) are not objects and are left out.
     object_max_rotation_deg: float = 35.0
-    object_rotation_step_deg: float = 10.0
+    object_rotation_step_deg: float = 15.0
     object_grey_weight: float = 0.3
     object_max_radius: float = 4.0
     #: An object voxel's window residual (see ``max_rmse_ratio``) leaves out its

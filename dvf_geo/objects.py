@@ -229,7 +229,7 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
                      grey_weight: float, rng: np.random.Generator, matches=None,
                      max_radius: float = 4.0, per_source: int = 3,
                      size_ratio: float = 3.0, coarse_points: int = 64,
-                     fine_points: int = 512, keep: int = 4,
+                     fine_points: int = 512, keep: int = 8,
                      plane_iterations: int = 4) -> ObjectMotions:
     """Register every source component onto nearby target components from many starts.
 
