@@ -179,8 +179,8 @@ class FineConfig:
     #: up to ``object_max_rotation_deg``; 0 switches it off), matching by position and by
     #: position and grey (``object_grey_weight`` metres per grey standard deviation; see
     #: :mod:`dvf_geo.objects`).
-    #: Components spread wider than ``object_max_radius`` (RMS distance of their points to
-    #: their centre, m) are not objects and are left out.
+    #: Source components spread wider than ``object_max_radius`` (RMS distance of their
+    #: points to their centre, m) are not objects and are left out.
     object_max_rotation_deg: float = 35.0
     object_rotation_step_deg: float = 15.0
     object_grey_weight: float = 0.3

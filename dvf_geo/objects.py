@@ -249,8 +249,8 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
     grey_weight
         Metres per grey standard deviation when matching by position and grey (0: never).
     max_radius
-        Components whose points lie farther than this from their centre (RMS, m) are not
-        objects and are left out.
+        Source components whose points lie farther than this from their centre (RMS, m)
+        are not objects and are left out.
     per_source, size_ratio
         Target components tried per source component, and their largest size ratio.
     matches
@@ -269,10 +269,10 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
     out = ObjectMotions(np.tile(np.eye(3), (ns, 1, 1)), np.zeros((ns, 3)), np.zeros(ns),
                         np.zeros(ns), np.full(ns, np.nan), np.zeros(ns, bool))
     cs, ws, rs = _centres(src_lab, src_xyz, ns)
-    ct, wt, rt = _centres(tgt_lab, tgt_xyz, nt)
+    ct, wt, _ = _centres(tgt_lab, tgt_xyz, nt)
     ps, pt = component_pairs(cs, ws, ct, wt, max_displacement, size_ratio, per_source)
-    small = (rs[ps] <= max_radius) & (rt[pt] <= max_radius)      # objects, not hillsides
-    ps, pt = ps[small], pt[small]
+    small = rs[ps] <= max_radius         # objects, not hillsides (a target component may
+    ps, pt = ps[small], pt[small]        # hold its object and ground it left uncovered)
     if len(ps) == 0:
         return out
     inside = tgt_lab >= 0
