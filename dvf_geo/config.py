@@ -189,6 +189,10 @@ class FineConfig:
     #: ``object_window_trim`` worst points: where an object turned, some of its points
     #: turned out of sight.
     object_window_trim: int = 2
+    #: An object voxel that does not fit its motion still takes it if it lies within
+    #: ``object_extent_factor`` times the extent of the object voxels that fit (a rigid
+    #: object moves as a whole, the faces it turned away cannot show it; 0: never).
+    object_extent_factor: float = 1.0
 
 
 @dataclass
@@ -338,6 +342,7 @@ def validate(cfg: RunConfig) -> None:
         (cfg.fine.object_max_radius > 0, "fine.object_max_radius must be > 0"),
         (0 <= cfg.fine.object_window_trim <= 8, "fine.object_window_trim must be in 0..8"),
         (cfg.fine.refit_ratio >= 0, "fine.refit_ratio must be >= 0"),
+        (cfg.fine.object_extent_factor >= 0, "fine.object_extent_factor must be >= 0"),
         (cfg.images.per_tile >= 0, "images.per_tile must be >= 0"),
         (min(cfg.images.crop_size) >= 64, "images.crop_size must be at least 64 pixels"),
         (0 <= cfg.images.crop_overlap < 1, "images.crop_overlap must be in [0, 1)"),

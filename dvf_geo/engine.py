@@ -18,7 +18,7 @@ from .descriptors import keypoints, make_descriptor
 from .fine import Anchors, ambiguity, apply, icp, ransac
 from .groups import argmin_by, expand_groups, pair_of_matches, rank_in_group
 from .integrate import integrate_levels, local_motion_selection, window_residual
-from .objects import adopt_object_motions, register_components
+from .objects import adopt_object_motions, register_components, within_extent
 from .partition import partition
 from .progress import silent
 from .refine import madd, madd_accept
@@ -350,8 +350,9 @@ def _unexplained(src: _Epoch, tgt: _Epoch, estimated: np.ndarray, R: np.ndarray,
     resid[got] = window_residual(*args, got, out["R"][got], out["t"][got], *tgt_args)
     taken = _objects(src, tgt, lab_s, lab_t, points, matches, out, resid, args, tgt_args,
                      cfg, rng)
+    fits = within_extent(lab_s, src.ds.xyz, resid <= limit, taken, fc.object_extent_factor)
     got = np.flatnonzero(out["valid"])
-    unfit = resid[got] > limit
+    unfit = ~fits[got]
     out["valid"][got[unfit]] = False
     out["refit"] = refit
     stats["unexplained"].update({"source_voxels": int((lab_s >= 0).sum()),

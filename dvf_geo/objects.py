@@ -361,3 +361,46 @@ def adopt_object_motions(obj: ObjectMotions, lab: np.ndarray, out: dict, resid: 
     out["valid"][cand] = True
     resid[cand] = r_obj[better]
     return cand
+
+
+def within_extent(lab: np.ndarray, xyz: np.ndarray, fits: np.ndarray, taken: np.ndarray,
+                  factor: float, min_verified: int = 10) -> np.ndarray:
+    """Which object voxels lie within the extent of the voxels that verify their motion.
+
+    A rigid object moves as a whole, but the faces it turned out of sight cannot verify
+    its motion. A voxel that took an object motion (``taken``) but does not fit it
+    counts as fitting if it lies within ``factor`` times the largest distance of its
+    component's fitting object voxels from their centre, in a component where at least
+    ``min_verified`` object voxels fit.
+
+    Parameters
+    ----------
+    lab
+        (V,) component of each voxel (-1: none); ``xyz`` (V, 3) the voxels.
+    fits
+        (V,) bool: the voxel fits its motion.
+    taken
+        The voxels that took their component's object motion.
+
+    Returns
+    -------
+    np.ndarray
+        (V,) bool: ``fits``, plus the taken voxels within their object's extent.
+    """
+    out = fits.copy()
+    if factor <= 0 or len(taken) == 0:
+        return out
+    n = int(lab.max()) + 1
+    ver = taken[fits[taken]]
+    own = np.full(len(lab), -1)
+    own[ver] = lab[ver]
+    centre = centroids(own, xyz, n)
+    radius = np.zeros(n)
+    np.maximum.at(radius, lab[ver], np.linalg.norm(xyz[ver] - centre[lab[ver]], axis=1))
+    count = np.bincount(lab[ver], minlength=n)
+    cand = taken[~fits[taken]]
+    c = lab[cand]
+    inside = (count[c] >= min_verified) \
+        & (np.linalg.norm(xyz[cand] - centre[c], axis=1) <= factor * radius[c])
+    out[cand[inside]] = True
+    return out

@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from dvf_geo.config import ConfigError, FineConfig, RunConfig, validate
 from dvf_geo.integrate import window_residual
 from dvf_geo.objects import (component_pairs, pca_normals, register_objects, rotation_grid,
-                             standard_grey, vote_translations)
+                             standard_grey, vote_translations, within_extent)
 
 
 def _rock(rng: np.random.Generator, n: int = 600) -> tuple[np.ndarray, np.ndarray]:
@@ -124,6 +124,24 @@ def test_trimmed_window_residual_ignores_the_worst_points():
             normals, 0.5)
     assert np.isclose(window_residual(*args), 2 * 0.5 / 9)
     assert window_residual(*args, trim=2) == 0.0
+
+
+def test_within_extent_keeps_the_unverified_faces_of_an_object_not_what_lies_beyond():
+    rng = np.random.default_rng(4)
+    ball = rng.standard_normal((60, 3))
+    ball /= np.linalg.norm(ball, axis=1, keepdims=True)
+    far = np.array([[3.0, 0, 0], [0, -2.5, 0]])         # ground beyond the object's extent
+    xyz = np.vstack([ball, 0.5 * ball[:5], far, ball[:5] + 20.0])
+    lab = np.r_[np.zeros(67, np.int64), np.ones(5, np.int64)]
+    fits = np.r_[np.ones(40, bool), np.zeros(32, bool)]   # 20 + 5 inner + 2 far unverified
+    fits[67] = True                                        # component 1: 1 fitting voxel only
+    taken = np.arange(72)
+    out = within_extent(lab, xyz, fits, taken, 1.0)
+    assert out[:40].all() and out[60:65].all() and not out[65:67].any()
+    assert out[40:60].mean() > 0.5                         # most of the unverified faces
+    assert not out[68:].any()                              # too few verified voxels
+    np.testing.assert_array_equal(within_extent(lab, xyz, fits, taken, 0.0), fits)
+    np.testing.assert_array_equal(within_extent(lab, xyz, fits, taken[:0], 1.0), fits)
 
 
 def test_register_objects_without_target_components_finds_nothing():
