@@ -364,14 +364,15 @@ def adopt_object_motions(obj: ObjectMotions, lab: np.ndarray, out: dict, resid: 
 
 
 def within_extent(lab: np.ndarray, xyz: np.ndarray, fits: np.ndarray, taken: np.ndarray,
-                  factor: float, min_verified: int = 10) -> np.ndarray:
+                  factor: float, min_verified: int = 10, min_share: float = 0.4) -> np.ndarray:
     """Which object voxels lie within the extent of the voxels that verify their motion.
 
     A rigid object moves as a whole, but the faces it turned out of sight cannot verify
     its motion. A voxel that took an object motion (``taken``) but does not fit it
     counts as fitting if it lies within ``factor`` times the largest distance of its
     component's fitting object voxels from their centre, in a component where at least
-    ``min_verified`` object voxels fit.
+    ``min_verified`` object voxels, and at least ``min_share`` of them, fit (a wrong
+    motion that slides over a boulder fits fewer of its voxels).
 
     Parameters
     ----------
@@ -398,6 +399,7 @@ def within_extent(lab: np.ndarray, xyz: np.ndarray, fits: np.ndarray, taken: np.
     radius = np.zeros(n)
     np.maximum.at(radius, lab[ver], np.linalg.norm(xyz[ver] - centre[lab[ver]], axis=1))
     count = np.bincount(lab[ver], minlength=n)
+    count[count < min_share * np.bincount(lab[taken], minlength=n)] = 0
     cand = taken[~fits[taken]]
     c = lab[cand]
     inside = (count[c] >= min_verified) \

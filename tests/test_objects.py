@@ -141,6 +141,8 @@ def test_within_extent_keeps_the_unverified_faces_of_an_object_not_what_lies_bey
     assert out[40:60].mean() > 0.5                         # most of the unverified faces
     assert not out[68:].any()                              # too few verified voxels
     np.testing.assert_array_equal(within_extent(lab, xyz, fits, taken, 0.0), fits)
+    np.testing.assert_array_equal(within_extent(lab, xyz, fits, taken, 1.0, min_share=0.65),
+                                  fits)                    # 40 of 67 fit: too few
     np.testing.assert_array_equal(within_extent(lab, xyz, fits, taken[:0], 1.0), fits)
 
 
