@@ -317,10 +317,9 @@ def _unexplained(src: _Epoch, tgt: _Epoch, estimated: np.ndarray, R: np.ndarray,
     refit = np.zeros(len(estimated), bool)
     if fc.refit_ratio > 0:
         e = np.flatnonzero(estimated)
-        for w in (0, 8):                          # the voxel alone first: cheaper
-            e = e[window_residual(*args, e, R[e], t[e], *tgt_args, window=w)
-                  > fc.refit_ratio * limit]
-        refit[e] = True
+        bound = fc.refit_ratio * limit       # the voxel alone first (cheaper), then its window
+        e = e[window_residual(*args, e, R[e], t[e], *tgt_args, window=0) > bound]
+        refit[e[window_residual(*args, e, R[e], t[e], *tgt_args) > bound]] = True
     estimated = estimated & ~refit
     free = np.flatnonzero(~estimated)
     still = window_residual(*args, free, np.tile(np.eye(3), (len(free), 1, 1)),

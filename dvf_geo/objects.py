@@ -25,6 +25,7 @@ from scipy.spatial.transform import Rotation
 from .coarse3d import centroids
 from .fine import kabsch, plane_step
 from .groups import argmin_by, expand_groups, pair_of_matches, rank_in_group
+from .partition import local_planes
 
 
 @dataclass
@@ -92,14 +93,6 @@ def component_pairs(cs: np.ndarray, ws: np.ndarray, ct: np.ndarray, wt: np.ndarr
     return ps[keep], pt[keep]
 
 
-def pca_normals(xyz: np.ndarray, tree: cKDTree, k: int = 12) -> np.ndarray:
-    """Unit normals (unoriented): the least principal axis of each point's ``k`` nearest."""
-    _, nb = tree.query(xyz, k=min(k, len(xyz)), workers=-1)
-    nbx = xyz[nb.reshape(len(xyz), -1)]
-    nbx = nbx - nbx.mean(axis=1, keepdims=True)
-    return np.linalg.eigh(np.einsum("nki,nkj->nij", nbx, nbx))[1][:, :, 0]
-
-
 class _Target:
     """Target points of the components, searchable by position and by position and grey,
     with their normals."""
@@ -108,7 +101,7 @@ class _Target:
         self.xyz, self.weight = xyz, weight
         self.tree3 = cKDTree(xyz)
         self.tree4 = cKDTree(np.column_stack([xyz, weight * grey])) if weight > 0 else None
-        self.normals = pca_normals(xyz, self.tree3)
+        self.normals = local_planes(xyz, 12, tree=self.tree3)[1]
 
     def query(self, x: np.ndarray, g: np.ndarray, grey: np.ndarray, bound: float):
         """Nearest target point of each row (``grey``: rows matched by position and grey)."""
@@ -293,13 +286,13 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
     sigma = resolution
     stages = ((coarse_points, [3 * sigma] * 3 + [1.5 * sigma] * 3, 0),
               (fine_points, [1.5 * sigma] * 8, plane_iterations))
-    for cap, distances, plane in stages:
+    for k, (cap, distances, plane) in enumerate(stages):
         idx, row = _rows(src_lab, ps[pair], cap, rng)
         p, g = src_xyz[idx], src_grey[idx]
         R, t = _icp(p, g, row, grey_row, R, t, target, distances, plane)
         x = np.einsum("nij,nj->ni", R[row], p) + t[row]
         score, share, rms = target.score(x, g, row, len(R), sigma)
-        if cap == fine_points:
+        if k == len(stages) - 1:
             break
         best = rank_in_group(ps[pair], -score) < keep
         pair, R, t, grey_row = pair[best], R[best], t[best], grey_row[best]

@@ -39,6 +39,43 @@ def point_features(xyz: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.
     return feats[:, :7].astype(np.float32), idx[:, 1:], dist[:, 1:]
 
 
+def local_planes(xyz: np.ndarray, k: int, support: np.ndarray | None = None,
+                 tree: cKDTree | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The plane of each point's ``k`` nearest support points: its centre and unit normal.
+
+    Parameters
+    ----------
+    xyz
+        (N, 3) points.
+    k
+        Number of support points defining each plane.
+    support
+        (M, 3) points the planes are fitted to (default: ``xyz``).
+    tree
+        KD-tree of ``support``, if one exists already.
+
+    Returns
+    -------
+    mean, normal
+        (N, 3) centres and normals (the least principal axis, oriented to +z).
+    """
+    support = xyz if support is None else support
+    k = int(min(k, len(support)))
+    tree = cKDTree(support) if tree is None else tree
+    _, idx = tree.query(xyz, k=k, workers=-1)
+    idx = idx.reshape(len(xyz), k)
+    mean, normal = np.empty((len(xyz), 3)), np.empty((len(xyz), 3))
+    step = max(1, 2_000_000 // k)
+    for s in range(0, len(xyz), step):             # chunks bound the (n, k, 3) memory
+        nb = support[idx[s:s + step]]
+        mean[s:s + step] = nb.mean(axis=1)
+        c = nb - mean[s:s + step, None, :]
+        cov = np.einsum("nki,nkj->nij", c, c) / k
+        nrm = np.linalg.eigh(cov)[1][:, :, 0]
+        normal[s:s + step] = nrm * np.where(nrm[:, 2:3] < 0, -1.0, 1.0)
+    return mean, normal
+
+
 def relief(xyz: np.ndarray, k: int, support: np.ndarray | None = None) -> np.ndarray:
     """Signed distance of each point to the plane of its k nearest support points (up = +z).
 
@@ -54,20 +91,8 @@ def relief(xyz: np.ndarray, k: int, support: np.ndarray | None = None) -> np.nda
         (M, 3) points the planes are fitted to (default: ``xyz``); a coarser sample gives a
         larger scale at the same cost.
     """
-    support = xyz if support is None else support
-    k = int(min(k, len(support)))
-    _, idx = cKDTree(support).query(xyz, k=k, workers=-1)
-    out = np.empty(len(xyz))
-    step = max(1, 2_000_000 // k)
-    for s in range(0, len(xyz), step):             # chunks bound the (n, k, 3) memory
-        nb = support[idx[s:s + step]]
-        mean = nb.mean(axis=1)
-        c = nb - mean[:, None, :]
-        cov = np.einsum("nki,nkj->nij", c, c) / k
-        normal = np.linalg.eigh(cov)[1][:, :, 0]
-        normal *= np.where(normal[:, 2:3] < 0, -1.0, 1.0)
-        out[s:s + step] = np.einsum("ij,ij->i", xyz[s:s + step] - mean, normal)
-    return out
+    mean, normal = local_planes(xyz, k, support)
+    return np.einsum("ij,ij->i", xyz - mean, normal)
 
 
 def _graph(neighbours: np.ndarray, distances: np.ndarray, k_graph: int, n: int):

@@ -9,8 +9,9 @@ from scipy.spatial.transform import Rotation
 
 from dvf_geo.config import ConfigError, FineConfig, RunConfig, validate
 from dvf_geo.integrate import window_residual
-from dvf_geo.objects import (component_pairs, pca_normals, register_objects, rotation_grid,
-                             standard_grey, vote_translations, within_extent)
+from dvf_geo.objects import (component_pairs, register_objects, rotation_grid, standard_grey,
+                             vote_translations, within_extent)
+from dvf_geo.partition import local_planes
 
 
 def _rock(rng: np.random.Generator, n: int = 600) -> tuple[np.ndarray, np.ndarray]:
@@ -104,14 +105,14 @@ def test_point_to_plane_steps_end_within_millimetres_where_point_to_point_stays_
     assert err[4] < 0.01 < 0.02 < err[0]
 
 
-def test_pca_normals_of_a_plane_and_a_sphere():
+def test_local_plane_normals_of_a_plane_and_a_sphere():
     rng = np.random.default_rng(2)
     plane = np.column_stack([rng.uniform(-1, 1, (300, 2)), np.zeros(300)])
-    n = pca_normals(plane, cKDTree(plane))
+    n = local_planes(plane, 12, tree=cKDTree(plane))[1]
     np.testing.assert_allclose(np.abs(n[:, 2]), 1.0, atol=1e-9)
     ball = rng.standard_normal((3000, 3))
     ball /= np.linalg.norm(ball, axis=1, keepdims=True)
-    n = pca_normals(ball, cKDTree(ball))
+    n = local_planes(ball, 12, tree=cKDTree(ball))[1]
     assert np.median(np.abs(np.einsum("ij,ij->i", n, ball))) > 0.99
 
 
