@@ -193,6 +193,10 @@ class FineConfig:
     #: ``object_extent_factor`` times the extent of the object voxels that fit (a rigid
     #: object moves as a whole, the faces it turned away cannot show it; 0: never).
     object_extent_factor: float = 1.0
+    #: Object motions score against the target components and the target points within
+    #: ``object_score_ring`` resolutions of them (the ground at a moved boulder's foot;
+    #: 0: the components only).
+    object_score_ring: float = 2.0
 
 
 @dataclass
@@ -343,6 +347,7 @@ def validate(cfg: RunConfig) -> None:
         (0 <= cfg.fine.object_window_trim <= 8, "fine.object_window_trim must be in 0..8"),
         (cfg.fine.refit_ratio >= 0, "fine.refit_ratio must be >= 0"),
         (cfg.fine.object_extent_factor >= 0, "fine.object_extent_factor must be >= 0"),
+        (cfg.fine.object_score_ring >= 0, "fine.object_score_ring must be >= 0"),
         (cfg.images.per_tile >= 0, "images.per_tile must be >= 0"),
         (min(cfg.images.crop_size) >= 64, "images.crop_size must be at least 64 pixels"),
         (0 <= cfg.images.crop_overlap < 1, "images.crop_overlap must be in [0, 1)"),

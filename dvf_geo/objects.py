@@ -9,9 +9,10 @@ refined by point-to-point ICP at full resolution. When both epochs have grey val
 of the starts match points by position and grey (``grey_weight`` metres per standard
 deviation of grey): the texture tells apart turns that the rounded shape cannot. A start
 scores by how closely its points meet the target's tangent planes plus how closely they
-meet it by position and grey; the best few of each component are refined further, ending
-with point-to-plane steps (point-to-point ICP between two samplings of a surface stays
-off by a fraction of the point spacing), and the best one kept.
+meet it by position and grey, against the target components and the target points around
+them (a boulder's foot meets the ground there); the best few of each component are refined
+further, ending with point-to-plane steps (point-to-point ICP between two samplings of a
+surface stays off by a fraction of the point spacing), and the best one kept.
 """
 
 from __future__ import annotations
@@ -223,7 +224,7 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
                      max_radius: float = 4.0, per_source: int = 3,
                      size_ratio: float = 3.0, coarse_points: int = 64,
                      fine_points: int = 512, keep: int = 8,
-                     plane_iterations: int = 4) -> ObjectMotions:
+                     plane_iterations: int = 4, score_ring: float = 2.0) -> ObjectMotions:
     """Register every source component onto nearby target components from many starts.
 
     Parameters
@@ -256,6 +257,10 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
         ``keep`` best starts per source component.
     plane_iterations
         The second ICP's last iterations that are point-to-plane steps.
+    score_ring
+        Starts score against the target components' points and the other target points
+        within this many resolutions of them (0: the components' points only); ICP
+        matches only the components' points.
     """
     ns = int(src_lab.max()) + 1 if len(src_lab) else 0
     nt = int(tgt_lab.max()) + 1 if len(tgt_lab) else 0
@@ -270,6 +275,14 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
         return out
     inside = tgt_lab >= 0
     target = _Target(tgt_xyz[inside], tgt_grey[inside], grey_weight)
+    # starts score against the target components and the target points around them: the
+    # ground at the foot of a moved boulder is explained, and without it the points of
+    # the boulder's foot score only where a motion lifts them onto its flanks
+    judge = target
+    if score_ring > 0:
+        near = np.isfinite(target.tree3.query(tgt_xyz, distance_upper_bound=score_ring
+                                              * resolution, workers=-1)[0])
+        judge = _Target(tgt_xyz[near], tgt_grey[near], grey_weight)
     # every pair starts from every rotation about the source centre onto the target centre,
     # matching by position, and (with grey) again matching by position and grey
     fam = 2 if target.tree4 is not None else 1
@@ -291,7 +304,7 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
         p, g = src_xyz[idx], src_grey[idx]
         R, t = _icp(p, g, row, grey_row, R, t, target, distances, plane)
         x = np.einsum("nij,nj->ni", R[row], p) + t[row]
-        score, share, rms = target.score(x, g, row, len(R), sigma)
+        score, share, rms = judge.score(x, g, row, len(R), sigma)
         if k == len(stages) - 1:
             break
         best = rank_in_group(ps[pair], -score) < keep
@@ -318,7 +331,8 @@ def register_components(points: tuple, labels: tuple, matches: tuple, resolution
         s_xyz, standard_grey(s_grey if use_grey else None, len(s_xyz)), labels[0], t_xyz,
         standard_grey(t_grey if use_grey else None, len(t_xyz)), labels[1], resolution,
         max_displacement, rotation_grid(fc.object_rotation_step_deg, fc.object_max_rotation_deg),
-        fc.object_grey_weight if use_grey else 0.0, rng, matches, fc.object_max_radius)
+        fc.object_grey_weight if use_grey else 0.0, rng, matches, fc.object_max_radius,
+        score_ring=fc.object_score_ring)
 
 
 def adopt_object_motions(obj: ObjectMotions, lab: np.ndarray, out: dict, resid: np.ndarray,

@@ -88,6 +88,30 @@ def test_register_objects_recovers_a_turned_rock_beside_ground(use_grey):
     assert 0.5 < out.inliers[0] <= 1.0 and out.rmse[0] < 0.15
 
 
+@pytest.mark.parametrize("ring", [0.0, 2.0])
+def test_register_objects_recovers_a_partly_buried_rock_beside_explained_ground(ring):
+    """A rock buried to 0.3 of its height tilts by 24 degrees and moves 3 m: faces go under
+    the ground and others come out; the target ground around it is in no component."""
+    rng = np.random.default_rng(0)
+    rock, _ = _rock(rng, 1500)
+    rock2, _ = _rock(np.random.default_rng(100), 1500)
+    R0 = Rotation.from_rotvec(np.deg2rad([24.0, 0.0, 5.0])).as_matrix()
+    t0 = np.array([0.0, -3.0, 0.0])
+    src = rock[rock[:, 2] > -0.63] + [0, 0, 0.63]
+    tgt = rock2 @ R0.T + [0, 0, 0.63] + t0
+    tgt = tgt[tgt[:, 2] > 0]
+    ground = np.column_stack([rng.uniform(-5, 5, (2000, 2)) + [0, -1.5], np.zeros(2000)])
+    ground = ground[np.linalg.norm(ground[:, :2] - t0[:2], axis=1) > 1.6]
+    lab_t = np.r_[np.zeros(len(tgt), np.int64), np.full(len(ground), -1)]
+    out = register_objects(src, np.zeros(len(src)), np.zeros(len(src), np.int64),
+                           np.vstack([tgt, ground]), np.zeros(len(lab_t)), lab_t, 0.15, 10.0,
+                           rotation_grid(15.0, 35.0), 0.0, np.random.default_rng(0),
+                           score_ring=ring)
+    truth = (src - [0, 0, 0.63]) @ R0.T + [0, 0, 0.63] + t0
+    moved = src @ out.R[0].T + out.t[0]
+    assert np.median(np.linalg.norm(moved - truth, axis=1)) < 0.03
+
+
 def test_point_to_plane_steps_end_within_millimetres_where_point_to_point_stays_off():
     """Two different samplings of one rock: point pairs are never the same surface point."""
     rock, _ = _rock(np.random.default_rng(5), 2000)
@@ -161,3 +185,5 @@ def test_object_options_are_validated():
         validate(RunConfig(fine=FineConfig(object_rotation_step_deg=0.0)))
     with pytest.raises(ConfigError):
         validate(RunConfig(fine=FineConfig(object_grey_weight=-1.0)))
+    with pytest.raises(ConfigError):
+        validate(RunConfig(fine=FineConfig(object_score_ring=-1.0)))
