@@ -197,6 +197,13 @@ class FineConfig:
     #: ``object_score_ring`` resolutions of them (the ground at a moved boulder's foot;
     #: 0: the components only).
     object_score_ring: float = 2.0
+    #: The best starts' ICP matches within 1.5 resolutions for 2 iterations, then within
+    #: ``object_icp_distance`` resolutions (wider, faces turned out of sight find false
+    #: partners and pull the true motion away).
+    object_icp_distance: float = 0.75
+    #: Whether object motions also score by closeness in position and grey (a turned
+    #: boulder is lit differently: the grey of its true matches agrees less).
+    object_grey_score: bool = False
 
 
 @dataclass
@@ -348,6 +355,7 @@ def validate(cfg: RunConfig) -> None:
         (cfg.fine.refit_ratio >= 0, "fine.refit_ratio must be >= 0"),
         (cfg.fine.object_extent_factor >= 0, "fine.object_extent_factor must be >= 0"),
         (cfg.fine.object_score_ring >= 0, "fine.object_score_ring must be >= 0"),
+        (cfg.fine.object_icp_distance > 0, "fine.object_icp_distance must be > 0"),
         (cfg.images.per_tile >= 0, "images.per_tile must be >= 0"),
         (min(cfg.images.crop_size) >= 64, "images.crop_size must be at least 64 pixels"),
         (0 <= cfg.images.crop_overlap < 1, "images.crop_overlap must be in [0, 1)"),

@@ -7,12 +7,12 @@ component (see :mod:`dvf_geo.residual`) is therefore registered onto each nearby
 component of similar size from a grid of start rotations (``rotation_grid``), each start
 refined by point-to-point ICP at full resolution. When both epochs have grey values, half
 of the starts match points by position and grey (``grey_weight`` metres per standard
-deviation of grey): the texture tells apart turns that the rounded shape cannot. A start
-scores by how closely its points meet the target's tangent planes plus how closely they
-meet it by position and grey, against the target components and the target points around
-them (a boulder's foot meets the ground there); the best few of each component are refined
-further, ending with point-to-plane steps (point-to-point ICP between two samplings of a
-surface stays off by a fraction of the point spacing), and the best one kept.
+deviation of grey): the texture helps to reach turns that the rounded shape hides. A start
+scores by how closely its points meet the target's tangent planes, against the target
+components and the target points around them (a boulder's foot meets the ground there);
+the best few of each component are refined further with tighter correspondences, ending
+with point-to-plane steps (point-to-point ICP between two samplings of a surface stays off
+by a fraction of the point spacing), and the best one kept.
 """
 
 from __future__ import annotations
@@ -224,7 +224,8 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
                      max_radius: float = 4.0, per_source: int = 3,
                      size_ratio: float = 3.0, coarse_points: int = 64,
                      fine_points: int = 512, keep: int = 8,
-                     plane_iterations: int = 4, score_ring: float = 2.0) -> ObjectMotions:
+                     plane_iterations: int = 4, score_ring: float = 2.0,
+                     fine_distance: float = 0.75, grey_score: bool = False) -> ObjectMotions:
     """Register every source component onto nearby target components from many starts.
 
     Parameters
@@ -257,6 +258,14 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
         ``keep`` best starts per source component.
     plane_iterations
         The second ICP's last iterations that are point-to-plane steps.
+    fine_distance
+        The second ICP matches within 1.5 resolutions for 2 iterations, then within
+        ``fine_distance`` resolutions: points of a face that turned out of sight then find
+        no false partner, and the true motion stays where it is.
+    grey_score
+        Whether the score adds the closeness by position and grey. Off by default: a
+        boulder that turns is lit differently, and the grey of its true matches agrees
+        less than that of a wrong motion that turns it less.
     score_ring
         Starts score against the target components' points and the other target points
         within this many resolutions of them (0: the components' points only); ICP
@@ -278,11 +287,11 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
     # starts score against the target components and the target points around them: the
     # ground at the foot of a moved boulder is explained, and without it the points of
     # the boulder's foot score only where a motion lifts them onto its flanks
-    judge = target
+    near = inside
     if score_ring > 0:
         near = np.isfinite(target.tree3.query(tgt_xyz, distance_upper_bound=score_ring
                                               * resolution, workers=-1)[0])
-        judge = _Target(tgt_xyz[near], tgt_grey[near], grey_weight)
+    judge = _Target(tgt_xyz[near], tgt_grey[near], grey_weight if grey_score else 0.0)
     # every pair starts from every rotation about the source centre onto the target centre,
     # matching by position, and (with grey) again matching by position and grey
     fam = 2 if target.tree4 is not None else 1
@@ -298,7 +307,7 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
         t[voted] = tv[pair[voted], h[voted]]
     sigma = resolution
     stages = ((coarse_points, [3 * sigma] * 3 + [1.5 * sigma] * 3, 0),
-              (fine_points, [1.5 * sigma] * 8, plane_iterations))
+              (fine_points, [1.5 * sigma] * 2 + [fine_distance * sigma] * 6, plane_iterations))
     for k, (cap, distances, plane) in enumerate(stages):
         idx, row = _rows(src_lab, ps[pair], cap, rng)
         p, g = src_xyz[idx], src_grey[idx]
@@ -332,7 +341,8 @@ def register_components(points: tuple, labels: tuple, matches: tuple, resolution
         standard_grey(t_grey if use_grey else None, len(t_xyz)), labels[1], resolution,
         max_displacement, rotation_grid(fc.object_rotation_step_deg, fc.object_max_rotation_deg),
         fc.object_grey_weight if use_grey else 0.0, rng, matches, fc.object_max_radius,
-        score_ring=fc.object_score_ring)
+        score_ring=fc.object_score_ring, fine_distance=fc.object_icp_distance,
+        grey_score=fc.object_grey_score)
 
 
 def adopt_object_motions(obj: ObjectMotions, lab: np.ndarray, out: dict, resid: np.ndarray,

@@ -112,6 +112,26 @@ def test_register_objects_recovers_a_partly_buried_rock_beside_explained_ground(
     assert np.median(np.linalg.norm(moved - truth, axis=1)) < 0.03
 
 
+def test_tight_final_correspondences_keep_a_partly_seen_rock_where_wide_ones_pull_it():
+    """Each epoch sees other faces of the rock: with 1.5-resolution correspondences the
+    faces seen only once find false partners and pull the motion off."""
+    rock, _ = _rock(np.random.default_rng(0), 400)
+    rock2, _ = _rock(np.random.default_rng(50), 400)
+    R0 = Rotation.from_rotvec(np.deg2rad([25.0, 0.0, 5.0])).as_matrix()
+    t0 = np.array([0.0, -3.0, 0.0])
+    src = rock[rock[:, 0] > -0.8]
+    tgt = rock2 @ R0.T + t0
+    tgt = tgt[(tgt - t0)[:, 0] > -0.2]
+    err = {}
+    for fd in (1.5, 0.75):
+        out = register_objects(src, np.zeros(len(src)), np.zeros(len(src), np.int64), tgt,
+                               np.zeros(len(tgt)), np.zeros(len(tgt), np.int64), 0.3, 10.0,
+                               R0[None], 0.0, np.random.default_rng(0), fine_distance=fd)
+        moved = src @ out.R[0].T + out.t[0]
+        err[fd] = np.median(np.linalg.norm(moved - (src @ R0.T + t0), axis=1))
+    assert err[0.75] < 0.02 < 0.04 < err[1.5]
+
+
 def test_point_to_plane_steps_end_within_millimetres_where_point_to_point_stays_off():
     """Two different samplings of one rock: point pairs are never the same surface point."""
     rock, _ = _rock(np.random.default_rng(5), 2000)
@@ -187,3 +207,5 @@ def test_object_options_are_validated():
         validate(RunConfig(fine=FineConfig(object_grey_weight=-1.0)))
     with pytest.raises(ConfigError):
         validate(RunConfig(fine=FineConfig(object_score_ring=-1.0)))
+    with pytest.raises(ConfigError):
+        validate(RunConfig(fine=FineConfig(object_icp_distance=0.0)))
