@@ -176,14 +176,15 @@ class FineConfig:
     refit_ratio: float = 8.0
     #: ... and register each such component as a rigid object onto nearby target
     #: components from a grid of start rotations (steps of ``object_rotation_step_deg``
-    #: up to ``object_max_rotation_deg``; 0 switches it off), matching by position and by
-    #: position and grey (``object_grey_weight`` metres per grey standard deviation; see
-    #: :mod:`dvf_geo.objects`).
+    #: up to ``object_max_rotation_deg``; 0 switches it off), matching by position and,
+    #: if ``object_grey_weight`` > 0 and both epochs have colours, by position and grey
+    #: too (metres per grey standard deviation; off by default: a turned boulder is lit
+    #: differently; see :mod:`dvf_geo.objects`).
     #: Source components spread wider than ``object_max_radius`` (RMS distance of their
     #: points to their centre, m) are not objects and are left out.
     object_max_rotation_deg: float = 35.0
     object_rotation_step_deg: float = 15.0
-    object_grey_weight: float = 0.3
+    object_grey_weight: float = 0.0
     object_max_radius: float = 4.0
     #: An object voxel's window residual (see ``max_rmse_ratio``) leaves out its
     #: ``object_window_trim`` worst points: where an object turned, some of its points

@@ -5,9 +5,9 @@ holds a few hundred points: point descriptors on it are too few and too alike fo
 to find its turn, and ICP from a wrong start slides over its rounded surface. A source
 component (see :mod:`dvf_geo.residual`) is therefore registered onto each nearby target
 component of similar size from a grid of start rotations (``rotation_grid``), each start
-refined by point-to-point ICP at full resolution. When both epochs have grey values, half
-of the starts match points by position and grey (``grey_weight`` metres per standard
-deviation of grey): the texture helps to reach turns that the rounded shape hides. A start
+refined by point-to-point ICP at full resolution. Optionally (``grey_weight`` > 0, metres
+per standard deviation of grey), half of the starts match points by position and grey
+instead; a turned boulder is lit differently, though, and its grey agrees less. A start
 scores by how closely its points meet the target's tangent planes, against the target
 components and the target points around them (a boulder's foot meets the ground there);
 the best few of each component are refined further with tighter correspondences, ending
