@@ -258,18 +258,19 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
         ``keep`` best starts per source component.
     plane_iterations
         The second ICP's last iterations that are point-to-plane steps.
+    score_ring
+        Starts score against the target components' points and the other target points
+        within this many resolutions of them (0: the components' points only); ICP
+        matches only the components' points.
     fine_distance
         The second ICP matches within 1.5 resolutions for 2 iterations, then within
         ``fine_distance`` resolutions: points of a face that turned out of sight then find
         no false partner, and the true motion stays where it is.
     grey_score
-        Whether the score adds the closeness by position and grey. Off by default: a
-        boulder that turns is lit differently, and the grey of its true matches agrees
-        less than that of a wrong motion that turns it less.
-    score_ring
-        Starts score against the target components' points and the other target points
-        within this many resolutions of them (0: the components' points only); ICP
-        matches only the components' points.
+        Whether the score adds the closeness by position and grey (at ``grey_weight``;
+        nothing when that is 0). Off by default: a boulder that turns is lit
+        differently, and the grey of its true matches agrees less than that of a wrong
+        motion that turns it less.
     """
     ns = int(src_lab.max()) + 1 if len(src_lab) else 0
     nt = int(tgt_lab.max()) + 1 if len(tgt_lab) else 0
@@ -287,11 +288,14 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
     # starts score against the target components and the target points around them: the
     # ground at the foot of a moved boulder is explained, and without it the points of
     # the boulder's foot score only where a motion lifts them onto its flanks
-    near = inside
-    if score_ring > 0:
-        near = np.isfinite(target.tree3.query(tgt_xyz, distance_upper_bound=score_ring
-                                              * resolution, workers=-1)[0])
-    judge = _Target(tgt_xyz[near], tgt_grey[near], grey_weight if grey_score else 0.0)
+    judge_weight = grey_weight if grey_score else 0.0
+    judge = target                       # the same points and grey: no second tree
+    if score_ring > 0 or judge_weight != grey_weight:
+        near = inside
+        if score_ring > 0:
+            near = np.isfinite(target.tree3.query(tgt_xyz, distance_upper_bound=score_ring
+                                                  * resolution, workers=-1)[0])
+        judge = _Target(tgt_xyz[near], tgt_grey[near], judge_weight)
     # every pair starts from every rotation about the source centre onto the target centre,
     # matching by position, and (with grey) again matching by position and grey
     fam = 2 if target.tree4 is not None else 1
