@@ -174,6 +174,10 @@ class FineConfig:
     #: times the fit limit (``max_rmse_ratio`` times the median) count as unexplained
     #: too, and a motion of the pass replaces theirs where it fits (0: never).
     refit_ratio: float = 8.0
+    #: Estimated voxels whose motion turns by more than ``refit_rotation_deg`` count as
+    #: unexplained too (0: never): a patch of a rounded boulder fits a wrong turn about
+    #: as well as the true one, the whole boulder registered as an object does not.
+    refit_rotation_deg: float = 6.0
     #: ... and register each such component as a rigid object onto nearby target
     #: components from a grid of start rotations (steps of ``object_rotation_step_deg``
     #: up to ``object_max_rotation_deg``; 0 switches it off), matching by position and,
@@ -206,6 +210,10 @@ class FineConfig:
     #: ``object_grey_weight``, so only where that is > 0; a turned boulder is lit
     #: differently: the grey of its true matches agrees less).
     object_grey_score: bool = False
+    #: Voxels of the unexplained components still without an estimate try the motions
+    #: of the estimated voxels within ``fill_radius`` metres and take the best that fits
+    #: (see :func:`dvf_geo.integrate.fill_motions`; 0: never).
+    fill_radius: float = 2.0
 
 
 @dataclass
@@ -355,6 +363,8 @@ def validate(cfg: RunConfig) -> None:
         (cfg.fine.object_max_radius > 0, "fine.object_max_radius must be > 0"),
         (0 <= cfg.fine.object_window_trim <= 8, "fine.object_window_trim must be in 0..8"),
         (cfg.fine.refit_ratio >= 0, "fine.refit_ratio must be >= 0"),
+        (0 <= cfg.fine.refit_rotation_deg <= 180, "fine.refit_rotation_deg must be in 0..180"),
+        (cfg.fine.fill_radius >= 0, "fine.fill_radius must be >= 0"),
         (cfg.fine.object_extent_factor >= 0, "fine.object_extent_factor must be >= 0"),
         (cfg.fine.object_score_ring >= 0, "fine.object_score_ring must be >= 0"),
         (cfg.fine.object_icp_distance > 0, "fine.object_icp_distance must be > 0"),

@@ -15,14 +15,15 @@ from .coarse2d import LiftedMatches, lifted_matches, patch_votes
 from .coarse3d import PointMatches, centroids, feature_matches, patch_candidates
 from .config import RunConfig
 from .descriptors import keypoints, make_descriptor
-from .fine import Anchors, ambiguity, apply, icp, ransac
+from .fine import Anchors, ambiguity, apply, icp, normal_spread, ransac, rotation_angle
 from .groups import argmin_by, expand_groups, pair_of_matches, rank_in_group
-from .integrate import integrate_levels, local_motion_selection, window_residual
-from .objects import adopt_object_motions, register_components, within_extent
+from .integrate import fill_motions, integrate_levels, local_motion_selection, window_residual
+from .objects import (adopt_object_motions, give_object_motions, register_components,
+                      within_extent)
 from .partition import partition
 from .progress import silent
 from .refine import madd, madd_accept
-from .residual import components, unexplained_target
+from .residual import components, patch_adjacency, unexplained_target
 from .resolution import mean_resolution
 from .runinfo import Timer
 from .sampling import Downsampled, voxel_downsample
@@ -73,19 +74,6 @@ def _prepare(xyz: np.ndarray, grey, voxel: float, origin: np.ndarray, cfg: RunCo
     return _Epoch(ds, levels, normals, nbr, kp, feat)
 
 
-def _patch_adjacency(labels: np.ndarray, neighbours: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unique pairs (a, b) of adjacent patches (both directions)."""
-    if neighbours.shape[1] == 0:
-        e = np.zeros(0, np.int64)
-        return e, e
-    a = np.repeat(labels, neighbours.shape[1])
-    b = labels[neighbours.ravel()]
-    ok = (a >= 0) & (b >= 0) & (a != b)
-    n = labels.max() + 1
-    key = np.unique(a[ok] * n + b[ok])
-    return key // n, key % n
-
-
 class _Hypotheses:
     """Motion hypotheses (patch, R, t, MADD) scored by a short ICP on sampled points."""
 
@@ -103,22 +91,6 @@ class _Hypotheses:
     def arrays(self):
         return (np.concatenate(self.patch), np.concatenate(self.R), np.concatenate(self.t),
                 np.concatenate(self.madd))
-
-
-def normal_spread(labels: np.ndarray, normals: np.ndarray, n: int) -> np.ndarray:
-    """Per patch, the smallest over the largest eigenvalue of its normals' scatter matrix.
-
-    Near 0 for a plane (and small for a ridge): the directions a point-to-plane fit
-    cannot constrain (Gelfand et al. 2003).
-    """
-    ok = labels >= 0
-    lab, nr = labels[ok], normals[ok]
-    N = np.empty((n, 3, 3))
-    for a in range(3):
-        for b in range(a, 3):
-            N[:, a, b] = N[:, b, a] = np.bincount(lab, nr[:, a] * nr[:, b], minlength=n)
-    ev = np.linalg.eigvalsh(N)
-    return ev[:, 0] / np.maximum(ev[:, 2], 1e-12)
 
 
 class _Matches:
@@ -240,7 +212,7 @@ def _level(src: _Epoch, tgt: _Epoch, lab_s: np.ndarray, lab_t: np.ndarray, name:
     scorer = _Scorer(src, lab_s, ns, tree, tgt.ds.xyz, tgt.normals, lifted, cfg, rng)
     scorer.score(*hyp.arrays())
     if "neighbours" in fc.hypotheses:
-        pa, pb = _patch_adjacency(lab_s, src.neighbours)
+        pa, pb = patch_adjacency(lab_s, src.neighbours)
         for _ in range(fc.propagation_rounds):    # spread good motions to adjacent patches
             use = (scorer.fit[pb] > scorer.fit[pa]) & scorer.plausible[pb]
             if not use.any():
@@ -320,6 +292,8 @@ def _unexplained(src: _Epoch, tgt: _Epoch, estimated: np.ndarray, R: np.ndarray,
         bound = fc.refit_ratio * limit       # the voxel alone first (cheaper), then its window
         e = e[window_residual(*args, e, R[e], t[e], *tgt_args, window=0) > bound]
         refit[e[window_residual(*args, e, R[e], t[e], *tgt_args) > bound]] = True
+    if fc.refit_rotation_deg > 0:     # a patch of a rounded boulder fits a wrong turn
+        refit |= estimated & (rotation_angle(R) > fc.refit_rotation_deg)
     estimated = estimated & ~refit
     free = np.flatnonzero(~estimated)
     still = window_residual(*args, free, np.tile(np.eye(3), (len(free), 1, 1)),
@@ -347,13 +321,24 @@ def _unexplained(src: _Epoch, tgt: _Epoch, estimated: np.ndarray, R: np.ndarray,
     resid = np.full(len(lab_s), np.inf)
     got = np.flatnonzero(out["valid"])
     resid[got] = window_residual(*args, got, out["R"][got], out["t"][got], *tgt_args)
-    taken = _objects(src, tgt, lab_s, lab_t, points, matches, out, resid, args, tgt_args,
-                     cfg, rng)
-    fits = within_extent(lab_s, src.ds.xyz, resid <= limit, taken, fc.object_extent_factor)
+    obj, taken = _objects(src, tgt, lab_s, lab_t, points, matches, out, resid, args,
+                          tgt_args, cfg, rng)
+    fits = resid <= limit
+    # component voxels that fit neither motion take their object's where the voxels
+    # around them verify it
+    others = np.flatnonzero((lab_s >= 0) & ~fits)
+    others = np.setdiff1d(others[obj.found[lab_s[others]]], taken) if obj is not None \
+        else others[:0]
+    fits, inside = within_extent(lab_s, src.ds.xyz, fits, taken, fc.object_extent_factor,
+                                 others=others)
+    if len(inside):
+        give_object_motions(obj, lab_s, out, inside)
+        fits[inside] = True
     got = np.flatnonzero(out["valid"])
     unfit = ~fits[got]
     out["valid"][got[unfit]] = False
     out["refit"] = refit
+    out["component"] = lab_s >= 0
     stats["unexplained"].update({"source_voxels": int((lab_s >= 0).sum()),
                                  "target_voxels": int((lab_t >= 0).sum()),
                                  "point_matches": len(matches),
@@ -365,25 +350,41 @@ def _unexplained(src: _Epoch, tgt: _Epoch, estimated: np.ndarray, R: np.ndarray,
 
 def _objects(src: _Epoch, tgt: _Epoch, lab_s: np.ndarray, lab_t: np.ndarray, points: tuple,
              matches: PointMatches, out: dict, resid: np.ndarray, args: tuple, tgt_args: tuple,
-             cfg: RunConfig, rng: np.random.Generator) -> np.ndarray:
+             cfg: RunConfig, rng: np.random.Generator) -> tuple:
     """Give component voxels the many-start object motion where it fits them better.
 
     Updates ``out`` and the voxels' window residuals ``resid`` in place; returns the
-    voxels that took the object motion (see :func:`dvf_geo.objects.adopt_object_motions`).
+    object motions (None where there are none) and the voxels that took them (see
+    :func:`dvf_geo.objects.adopt_object_motions`).
     An object voxel's residual leaves out its window's ``object_window_trim`` worst
     points: where the object turned, some of them turned out of sight.
     """
     if cfg.fine.object_max_rotation_deg <= 0 or not (lab_s >= 0).any() \
             or not (lab_t >= 0).any():
-        return np.zeros(0, np.int64)
+        return None, np.zeros(0, np.int64)
     obj = register_components(
         points, (lab_s[src.ds.point_voxel], lab_t[tgt.ds.point_voxel]),
         (src.ds.xyz[matches.src], tgt.ds.xyz[matches.tgt], lab_s[matches.src],
          lab_t[matches.tgt]), src.ds.size / cfg.sampling.voxel_factor, cfg.max_displacement,
         cfg.fine, rng)
-    return adopt_object_motions(obj, lab_s, out, resid,
-                                lambda c, R, t: window_residual(*args, c, R, t, *tgt_args,
-                                                                trim=cfg.fine.object_window_trim))
+    return obj, adopt_object_motions(obj, lab_s, out, resid,
+                                     lambda c, R, t: window_residual(
+                                         *args, c, R, t, *tgt_args,
+                                         trim=cfg.fine.object_window_trim))
+
+
+def _fill(src: _Epoch, tgt: _Epoch, chosen_v: np.ndarray, vox: dict, eligible: np.ndarray,
+          tree: cKDTree, cfg: RunConfig, rng: np.random.Generator, stats: dict):
+    """Unexplained voxels still without an estimate try the motions of the estimated
+    voxels within ``fill_radius`` (see :func:`dvf_geo.integrate.fill_motions`)."""
+    fc = cfg.fine
+    est = chosen_v > 0
+    key = chosen_v.astype(np.int64) * (int(vox["patch"].max()) + 2) + vox["patch"] + 1
+    take = fill_motions(src.ds.xyz, src.neighbours, vox["R"], vox["t"], key, est,
+                        eligible & ~est, tree, tgt.ds.xyz, tgt.normals,
+                        fc.inlier_factor * src.ds.size, fc.fill_radius, fc.max_rmse_ratio, rng)
+    stats["unexplained"]["filled_voxels"] = int((take != np.arange(len(take))).sum())
+    return chosen_v[take], {f: a[take] for f, a in vox.items()}
 
 
 class _Scorer:
@@ -575,6 +576,7 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
                 if not moved.any():
                     break
         stats["local_selection_changed"] = changed
+    eligible = None
     if cfg.fine.unexplained_patches and len(src.kp) and len(tgt.kp):
         with timer.stage("unexplained"):
             r = _unexplained(src, tgt, chosen_v > 0, vox["R"], vox["t"], pm, tree, cfg, rng,
@@ -585,6 +587,10 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
                 vox[f][sel] = r[f][sel]
             vox["patch"][sel] += offset
             chosen_v[sel] = 1                 # finer than any level's patches
+            eligible = r["component"]
+    if eligible is not None and cfg.fine.fill_radius > 0:
+        with timer.stage("fill"):
+            chosen_v, vox = _fill(src, tgt, chosen_v, vox, eligible, tree, cfg, rng, stats)
     # every original point takes the motion of its voxel
     pv = src.ds.point_voxel
     chosen = chosen_v[pv]

@@ -12,6 +12,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 
+def rotation_angle(R: np.ndarray) -> np.ndarray:
+    """(N,) rotation angles (degrees) of (N, 3, 3) rotation matrices."""
+    c = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.rad2deg(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
 def kabsch(p: np.ndarray, q: np.ndarray, group: np.ndarray, n: int,
            weight: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Least-squares rigid motions q ~ R p + t per group.
@@ -307,3 +313,19 @@ def ambiguity(src: np.ndarray, group: np.ndarray, normals: np.ndarray, R: np.nda
     for direction in (t1, -t1, t2, -t2):
         ratio = np.minimum(ratio, rms(x + shift * direction[group]) / base)
     return ratio
+
+
+def normal_spread(labels: np.ndarray, normals: np.ndarray, n: int) -> np.ndarray:
+    """Per patch, the smallest over the largest eigenvalue of its normals' scatter matrix.
+
+    Near 0 for a plane (and small for a ridge): the directions a point-to-plane fit
+    cannot constrain (Gelfand et al. 2003).
+    """
+    ok = labels >= 0
+    lab, nr = labels[ok], normals[ok]
+    N = np.empty((n, 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            N[:, a, b] = N[:, b, a] = np.bincount(lab, nr[:, a] * nr[:, b], minlength=n)
+    ev = np.linalg.eigvalsh(N)
+    return ev[:, 0] / np.maximum(ev[:, 2], 1e-12)

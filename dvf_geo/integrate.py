@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 
 def integrate_levels(valid: list[np.ndarray], levels: tuple[int, ...]) -> np.ndarray:
@@ -136,3 +137,58 @@ def window_residual(xyz: np.ndarray, neighbours: np.ndarray, centre: np.ndarray,
     if trim > 0:
         res = np.sort(res, axis=1)[:, :max(w + 1 - trim, 1)]
     return res.mean(axis=1)
+
+
+def fill_motions(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarray, t: np.ndarray,
+                 motion_key: np.ndarray, valid: np.ndarray, free: np.ndarray, tree,
+                 tgt: np.ndarray, tgt_normals: np.ndarray, inlier_distance: float,
+                 radius: float, max_ratio: float, rng: np.random.Generator,
+                 k: int = 48, per_voxel: int = 12) -> np.ndarray:
+    """Let voxels without an estimate take the best-fitting motion estimated nearby.
+
+    Local motion selection reaches only a voxel's nearest voxels; the rest of a boulder
+    whose patches the levels fitted can lie farther away. Each ``free`` voxel tries the
+    distinct motions (by ``motion_key``) of the nearest ``per_voxel`` of its ``k``
+    nearest valid voxels within ``radius`` on its window (:func:`window_residual`), and
+    takes the best if that residual is at most ``max_ratio`` times the median residual
+    of (a sample of) the valid voxels under their own motions.
+
+    Returns
+    -------
+    np.ndarray
+        (V,) index of the voxel whose motion each voxel takes (itself where none).
+    """
+    from .groups import argmin_by, rank_in_group
+
+    n = len(xyz)
+    take = np.arange(n)
+    ev, fv = np.flatnonzero(valid), np.flatnonzero(free)
+    if len(ev) == 0 or len(fv) == 0 or neighbours.shape[1] == 0:
+        return take
+    args = (xyz, neighbours)
+    tgt_args = (tree, tgt, tgt_normals, inlier_distance)
+    own = ev[rng.random(len(ev)) < 20_000 / len(ev)]
+    if len(own) == 0:
+        own = ev[:1]
+    limit = max_ratio * float(np.median(window_residual(*args, own, R[own], t[own], *tgt_args)))
+    kk = min(k, len(ev))
+    d, j = cKDTree(xyz[ev]).query(xyz[fv], k=kk, distance_upper_bound=radius, workers=-1)
+    d, j = d.reshape(len(fv), kk), j.reshape(len(fv), kk)
+    ok = np.isfinite(d.ravel())
+    vi = np.repeat(fv, kk)[ok]
+    cj = ev[j.ravel()[ok]]
+    near = d.ravel()[ok]
+    # each distinct motion once per voxel, from its nearest voxel with that motion
+    order = np.lexsort((near, motion_key[cj], vi))
+    vi, cj, near = vi[order], cj[order], near[order]
+    key = motion_key[cj]
+    first = np.r_[True, (vi[1:] != vi[:-1]) | (key[1:] != key[:-1])]
+    vi, cj, near = vi[first], cj[first], near[first]
+    keep = rank_in_group(vi, near) < per_voxel
+    vi, cj = vi[keep], cj[keep]
+    score = window_residual(*args, vi, R[cj], t[cj], *tgt_args)
+    top = argmin_by(vi, score, n)
+    top = top[top >= 0]
+    good = top[score[top] <= limit]
+    take[vi[good]] = cj[good]
+    return take

@@ -223,7 +223,7 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
                      grey_weight: float, rng: np.random.Generator, matches=None,
                      max_radius: float = 4.0, per_source: int = 3,
                      size_ratio: float = 3.0, coarse_points: int = 64,
-                     fine_points: int = 512, keep: int = 8,
+                     fine_points: int = 512, keep: int = 16,
                      plane_iterations: int = 4, score_ring: float = 2.0,
                      fine_distance: float = 0.75, grey_score: bool = False) -> ObjectMotions:
     """Register every source component onto nearby target components from many starts.
@@ -372,20 +372,27 @@ def adopt_object_motions(obj: ObjectMotions, lab: np.ndarray, out: dict, resid: 
     """
     cand = np.flatnonzero(lab >= 0)
     cand = cand[obj.found[lab[cand]]]
-    c = lab[cand]
-    r_obj = residual(cand, obj.R[c], obj.t[c])
+    r_obj = residual(cand, obj.R[lab[cand]], obj.t[lab[cand]])
     better = r_obj < resid[cand]
-    cand, c = cand[better], c[better]
-    out["R"][cand], out["t"][cand], out["patch"][cand] = obj.R[c], obj.t[c], c
-    out["madd"][cand], out["rmse"][cand], out["frac"][cand] = np.nan, obj.rmse[c], obj.inliers[c]
-    out["anchored"][cand] = False
-    out["valid"][cand] = True
+    cand = cand[better]
+    give_object_motions(obj, lab, out, cand)
     resid[cand] = r_obj[better]
     return cand
 
 
+def give_object_motions(obj: ObjectMotions, lab: np.ndarray, out: dict,
+                        voxels: np.ndarray) -> None:
+    """Set ``voxels``' motions in ``out`` to their component's object motion (in place)."""
+    c = lab[voxels]
+    out["R"][voxels], out["t"][voxels], out["patch"][voxels] = obj.R[c], obj.t[c], c
+    out["madd"][voxels], out["rmse"][voxels] = np.nan, obj.rmse[c]
+    out["frac"][voxels], out["anchored"][voxels] = obj.inliers[c], False
+    out["valid"][voxels] = True
+
+
 def within_extent(lab: np.ndarray, xyz: np.ndarray, fits: np.ndarray, taken: np.ndarray,
-                  factor: float, min_verified: int = 10, min_share: float = 0.4) -> np.ndarray:
+                  factor: float, min_verified: int = 10, min_share: float = 0.4,
+                  others: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Which object voxels lie within the extent of the voxels that verify their motion.
 
     A rigid object moves as a whole, but the faces it turned out of sight cannot verify
@@ -393,7 +400,9 @@ def within_extent(lab: np.ndarray, xyz: np.ndarray, fits: np.ndarray, taken: np.
     counts as fitting if it lies within ``factor`` times the largest distance of its
     component's fitting object voxels from their centre, in a component where at least
     ``min_verified`` object voxels, and at least ``min_share`` of them, fit (a wrong
-    motion that slides over a boulder fits fewer of its voxels).
+    motion that slides over a boulder fits fewer of its voxels). The same extents decide
+    which ``others`` (component voxels that fit neither their component's motion nor
+    their object's) take their object's motion.
 
     Parameters
     ----------
@@ -403,15 +412,20 @@ def within_extent(lab: np.ndarray, xyz: np.ndarray, fits: np.ndarray, taken: np.
         (V,) bool: the voxel fits its motion.
     taken
         The voxels that took their component's object motion.
+    others
+        Further component voxels (fitting no motion) to test against the same extents.
 
     Returns
     -------
-    np.ndarray
+    fits : np.ndarray
         (V,) bool: ``fits``, plus the taken voxels within their object's extent.
+    inside : np.ndarray
+        The voxels of ``others`` within their object's extent.
     """
     out = fits.copy()
+    others = np.zeros(0, np.int64) if others is None else others
     if factor <= 0 or len(taken) == 0:
-        return out
+        return out, others[:0]
     n = int(lab.max()) + 1
     ver = taken[fits[taken]]
     own = np.full(len(lab), -1)
@@ -421,9 +435,11 @@ def within_extent(lab: np.ndarray, xyz: np.ndarray, fits: np.ndarray, taken: np.
     np.maximum.at(radius, lab[ver], np.linalg.norm(xyz[ver] - centre[lab[ver]], axis=1))
     count = np.bincount(lab[ver], minlength=n)
     count[count < min_share * np.bincount(lab[taken], minlength=n)] = 0
-    cand = taken[~fits[taken]]
-    c = lab[cand]
-    inside = (count[c] >= min_verified) \
-        & (np.linalg.norm(xyz[cand] - centre[c], axis=1) <= factor * radius[c])
-    out[cand[inside]] = True
-    return out
+
+    def inside(v: np.ndarray) -> np.ndarray:
+        c = lab[v]
+        return v[(count[c] >= min_verified)
+                 & (np.linalg.norm(xyz[v] - centre[c], axis=1) <= factor * radius[c])]
+
+    out[inside(taken[~fits[taken]])] = True
+    return out, inside(others)

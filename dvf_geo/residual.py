@@ -82,3 +82,16 @@ def components(mask: np.ndarray, xyz: np.ndarray, neighbours: np.ndarray,
     new[keep] = np.arange(int(keep.sum()))
     labels[sel] = new[inv]
     return labels
+
+
+def patch_adjacency(labels: np.ndarray, neighbours: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unique pairs (a, b) of adjacent patches (both directions)."""
+    if neighbours.shape[1] == 0:
+        e = np.zeros(0, np.int64)
+        return e, e
+    a = np.repeat(labels, neighbours.shape[1])
+    b = labels[neighbours.ravel()]
+    ok = (a >= 0) & (b >= 0) & (a != b)
+    n = labels.max() + 1
+    key = np.unique(a[ok] * n + b[ok])
+    return key // n, key % n

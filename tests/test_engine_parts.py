@@ -180,10 +180,10 @@ def test_config_defaults_toml_and_errors(tmp_path):
         load_config(tmp_path / "missing.toml")
 
 
-def test_local_motion_selection_splits_a_straddling_patch():
-    from dvf_geo.integrate import local_motion_selection
-
-    rng = np.random.default_rng(7)
+def _half_moved_surface(seed: int = 7):
+    """A wavy surface whose target half x > 5 moved by 0.4 m in x: source, its 12 nearest
+    neighbours, target, target normals and the shift."""
+    rng = np.random.default_rng(seed)
     xy = rng.uniform(0, 10, (6000, 2))
     height = lambda x, y: 0.3 * np.sin(x * 2.1) * np.cos(y * 1.7)  # noqa: E731
     src = np.column_stack([xy, height(xy[:, 0], xy[:, 1]) + rng.normal(0, 0.01, len(xy))])
@@ -198,7 +198,13 @@ def test_local_motion_selection_splits_a_straddling_patch():
     normals = np.column_stack([-g, np.ones(len(g))])
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     _, nbr = cKDTree(src).query(src, k=13)
-    nbr = nbr[:, 1:]
+    return src, nbr[:, 1:], tgt, normals, shift
+
+
+def test_local_motion_selection_splits_a_straddling_patch():
+    from dvf_geo.integrate import local_motion_selection
+
+    src, nbr, tgt, normals, shift = _half_moved_surface()
     # three "patches": ground (x < 4), block (x > 6) right; a straddling one (4..6) given the
     # ground motion
     key = np.where(src[:, 0] < 4, 0, np.where(src[:, 0] > 6, 1, 2))
@@ -229,6 +235,30 @@ def test_local_motion_selection_splits_a_straddling_patch():
     near = some[nbr[:, :10]].any(axis=1)
     assert np.all(part[~near] == np.where(valid, np.arange(len(src)), -1)[~near])
     assert np.all(np.isin(part[near & (part != np.arange(len(src)))], np.flatnonzero(some)))
+
+
+def test_fill_motions_reaches_motions_beyond_the_nearest_voxels():
+    from dvf_geo.integrate import fill_motions
+
+    src, nbr, tgt, normals, shift = _half_moved_surface()
+    x = src[:, 0]
+    valid = (x < 3) | (x > 7)                       # ground left, moved block right
+    key = (x > 7).astype(np.int64)
+    R = np.tile(np.eye(3), (len(src), 1, 1))
+    t = np.where((x > 7)[:, None], shift, 0.0)
+    args = (R, t, key, valid, ~valid, cKDTree(tgt), tgt, normals, 0.3)
+    take = fill_motions(src, nbr, *args[:5], *args[5:], 2.0, 2.0, np.random.default_rng(0))
+    took = t[take]
+    assert np.all(take[valid] == np.flatnonzero(valid))          # estimates stay
+    block = (x > 5.4) & (x < 6.6)
+    ground = (x > 3.4) & (x < 4.6)
+    moved = np.all(took[block] == shift, axis=1) & (take[block] != np.flatnonzero(block))
+    assert moved.mean() > 0.9
+    assert np.all(took[ground] == 0) and np.mean(take[ground] != np.flatnonzero(ground)) > 0.9
+    # nothing estimated within the radius: no motion to take
+    take = fill_motions(src, nbr, *args[:5], *args[5:], 0.5, 2.0, np.random.default_rng(0))
+    middle = np.flatnonzero((x > 3.6) & (x < 6.4))
+    np.testing.assert_array_equal(take[middle], middle)
 
 
 def test_example_configuration_is_the_defaults():

@@ -181,14 +181,34 @@ def test_within_extent_keeps_the_unverified_faces_of_an_object_not_what_lies_bey
     fits = np.r_[np.ones(40, bool), np.zeros(32, bool)]   # 20 + 5 inner + 2 far unverified
     fits[67] = True                                        # component 1: 1 fitting voxel only
     taken = np.arange(72)
-    out = within_extent(lab, xyz, fits, taken, 1.0)
+    out, _ = within_extent(lab, xyz, fits, taken, 1.0)
     assert out[:40].all() and out[60:65].all() and not out[65:67].any()
     assert out[40:60].mean() > 0.5                         # most of the unverified faces
     assert not out[68:].any()                              # too few verified voxels
-    np.testing.assert_array_equal(within_extent(lab, xyz, fits, taken, 0.0), fits)
-    np.testing.assert_array_equal(within_extent(lab, xyz, fits, taken, 1.0, min_share=0.65),
+    np.testing.assert_array_equal(within_extent(lab, xyz, fits, taken, 0.0)[0], fits)
+    np.testing.assert_array_equal(within_extent(lab, xyz, fits, taken, 1.0, min_share=0.65)[0],
                                   fits)                    # 40 of 67 fit: too few
-    np.testing.assert_array_equal(within_extent(lab, xyz, fits, taken[:0], 1.0), fits)
+    np.testing.assert_array_equal(within_extent(lab, xyz, fits, taken[:0], 1.0)[0], fits)
+
+
+def test_within_extent_gives_voxels_that_fit_no_motion_their_objects_extent():
+    # the same object, where the unverified voxels kept another motion that does not fit
+    # them either: they are tested against the same extent (and its gate)
+    rng = np.random.default_rng(4)
+    ball = rng.standard_normal((60, 3))
+    ball /= np.linalg.norm(ball, axis=1, keepdims=True)
+    xyz = np.vstack([ball, [[3.0, 0, 0]], ball[:12] + 20.0])
+    lab = np.r_[np.zeros(61, np.int64), np.ones(12, np.int64)]
+    fits = np.r_[np.ones(30, bool), np.zeros(31, bool), np.ones(2, bool), np.zeros(10, bool)]
+    taken = np.r_[np.arange(30), np.arange(61, 73)]        # component 1: 2 of 12 verify
+    others = np.r_[np.arange(30, 61)]
+    out, inside = within_extent(lab, xyz, fits, taken, 1.0, others=others)
+    np.testing.assert_array_equal(out, fits)               # no taken voxel fails in 0
+    assert 60 not in inside                                # beyond the extent
+    assert len(inside) > 15 and set(inside) <= set(range(30, 60))
+    assert len(within_extent(lab, xyz, fits, taken, 0.0, others=others)[1]) == 0
+    few = within_extent(lab, xyz, fits, taken, 1.0, others=np.arange(63, 73))[1]
+    assert len(few) == 0                                   # component 1: 2 verified voxels
 
 
 def test_register_objects_without_target_components_finds_nothing():
@@ -209,3 +229,8 @@ def test_object_options_are_validated():
         validate(RunConfig(fine=FineConfig(object_score_ring=-1.0)))
     with pytest.raises(ConfigError):
         validate(RunConfig(fine=FineConfig(object_icp_distance=0.0)))
+    with pytest.raises(ConfigError):
+        validate(RunConfig(fine=FineConfig(refit_rotation_deg=-1.0)))
+    with pytest.raises(ConfigError):
+        validate(RunConfig(fine=FineConfig(fill_radius=-0.5)))
+    validate(RunConfig(fine=FineConfig(refit_rotation_deg=0.0, fill_radius=0.0)))   # off

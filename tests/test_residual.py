@@ -44,12 +44,15 @@ def test_unexplained_target_is_what_no_moved_estimate_reaches():
 
 
 def test_unexplained_patches_only_add_estimates(tiny_scene):
-    """Without refits, the pass fills voxels the levels left empty and changes no estimate;
-    with them, it changes only a few estimates, to its own (level 1) motions."""
+    """Without refits (by residual or by turn), the pass fills voxels the levels left empty
+    and changes no estimate; with them, it changes only a few estimates, to its own (level
+    1) motions."""
     src, tgt = read_points(tiny_scene / "source.laz"), read_points(tiny_scene / "target.laz")
     runs = [estimate_tile(src.xyz, tgt.xyz,
-                          RunConfig(fine=FineConfig(unexplained_patches=u, refit_ratio=r)),
-                          src.grey, tgt.grey) for u, r in ((False, 0.0), (True, 0.0), (True, 8.0))]
+                          RunConfig(fine=FineConfig(unexplained_patches=u, refit_ratio=r,
+                                                    refit_rotation_deg=a)),
+                          src.grey, tgt.grey)
+            for u, r, a in ((False, 0.0, 0.0), (True, 0.0, 0.0), (True, 8.0, 6.0))]
     off, on, refit = runs
     assert "unexplained" not in off.stats
     st = on.stats["unexplained"]
