@@ -264,11 +264,13 @@ def _unexplained(src: _Epoch, tgt: _Epoch, estimated: np.ndarray, R: np.ndarray,
                  points: tuple) -> dict:
     """Motions of the patches cut from what the levels leave unexplained.
 
-    Source voxels without an estimate and target voxels that no moved, estimated source
-    voxel explains are grouped into connected components, matched by point descriptors
-    among themselves and fitted like a level's patches (see :mod:`dvf_geo.residual`), and
-    registered as rigid objects from many start rotations (:mod:`dvf_geo.objects`);
-    a voxel takes whichever of the two motions fits it better.
+    Source voxels without an estimate (or whose estimate hardly meets the target, or
+    turns by more than ``refit_rotation_deg``) and target voxels that no moved, estimated
+    source voxel explains are grouped into connected components, matched by point
+    descriptors among themselves and fitted like a level's patches (see
+    :mod:`dvf_geo.residual`), and registered as rigid objects from many start rotations
+    (:mod:`dvf_geo.objects`); a voxel takes whichever of the two motions fits it better,
+    and one that fits neither takes its object's within the extent that verifies it.
     ``points`` holds both epochs' original points and grey values (local frame).
     """
     v, fc = src.ds.size, cfg.fine
