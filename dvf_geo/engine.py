@@ -17,7 +17,8 @@ from .config import RunConfig
 from .descriptors import keypoints, make_descriptor
 from .fine import Anchors, ambiguity, apply, icp, normal_spread, ransac, rotation_angle
 from .groups import argmin_by, expand_groups, pair_of_matches, rank_in_group
-from .integrate import fill_motions, integrate_levels, local_motion_selection, window_residual
+from .integrate import (fill_motions, integrate_levels, local_motion_selection,
+                        reference_residual, window_residual)
 from .objects import (adopt_object_motions, give_object_motions, register_components,
                       within_extent)
 from .partition import partition
@@ -279,12 +280,10 @@ def _unexplained(src: _Epoch, tgt: _Epoch, estimated: np.ndarray, R: np.ndarray,
     # boulder, in patches the boulder spoilt) are not unexplained: no motion is needed
     args = (src.ds.xyz, src.neighbours)
     tgt_args = (tree, tgt.ds.xyz, tgt.normals, inl)
-    own = np.flatnonzero(estimated)
-    own = own[rng.random(len(own)) < 20_000 / max(len(own), 1)]
     # a voxel fits a motion if its window's residual is at most max_rmse_ratio times that
     # of the estimated voxels under their own motions (as in local motion selection)
-    ref = np.median(window_residual(*args, own, R[own], t[own], *tgt_args)) if len(own) else 0
-    limit = fc.max_rmse_ratio * ref
+    limit = fc.max_rmse_ratio * reference_residual(*args, np.flatnonzero(estimated), R, t,
+                                                   *tgt_args, rng)
     # estimated voxels whose window hardly meets the target under their motion (a boulder
     # inside a patch of ground that kept its place) are unexplained too; a motion of this
     # pass replaces theirs where it fits
@@ -375,14 +374,19 @@ def _objects(src: _Epoch, tgt: _Epoch, lab_s: np.ndarray, lab_t: np.ndarray, poi
                                          trim=cfg.fine.object_window_trim))
 
 
+def _motion_key(level: np.ndarray, patch: np.ndarray) -> np.ndarray:
+    """One id per distinct motion of the voxels: their level and patch."""
+    return level.astype(np.int64) * (int(patch.max()) + 2) + patch + 1
+
+
 def _fill(src: _Epoch, tgt: _Epoch, chosen_v: np.ndarray, vox: dict, eligible: np.ndarray,
           tree: cKDTree, cfg: RunConfig, rng: np.random.Generator, stats: dict):
     """Unexplained voxels still without an estimate try the motions of the estimated
     voxels within ``fill_radius`` (see :func:`dvf_geo.integrate.fill_motions`)."""
     fc = cfg.fine
     est = chosen_v > 0
-    key = chosen_v.astype(np.int64) * (int(vox["patch"].max()) + 2) + vox["patch"] + 1
-    take = fill_motions(src.ds.xyz, src.neighbours, vox["R"], vox["t"], key, est,
+    take = fill_motions(src.ds.xyz, src.neighbours, vox["R"], vox["t"],
+                        _motion_key(chosen_v, vox["patch"]), est,
                         eligible & ~est, tree, tgt.ds.xyz, tgt.normals,
                         fc.inlier_factor * src.ds.size, fc.fill_radius, fc.max_rmse_ratio, rng)
     stats["unexplained"]["filled_voxels"] = int((take != np.arange(len(take))).sum())
@@ -557,10 +561,9 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
         with timer.stage("local_selection"):
             changed, active, ref = 0, None, None
             for _ in range(cfg.fine.local_selection_rounds):   # each round reaches one
-                patch_v = vox["patch"]
-                key = chosen_v.astype(np.int64) * (int(patch_v.max()) + 2) + patch_v + 1
                 adopt, ref = local_motion_selection(         # neighbourhood further
-                    src.ds.xyz, src.neighbours, vox["R"], vox["t"], key, chosen_v > 0, tree,
+                    src.ds.xyz, src.neighbours, vox["R"], vox["t"],
+                    _motion_key(chosen_v, vox["patch"]), chosen_v > 0, tree,
                     tgt.ds.xyz, tgt.normals, cfg.fine.inlier_factor * voxel,
                     max_ratio=cfg.fine.max_rmse_ratio, active=active, reference=ref)
                 take = np.maximum(adopt, 0)

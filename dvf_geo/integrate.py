@@ -139,6 +139,22 @@ def window_residual(xyz: np.ndarray, neighbours: np.ndarray, centre: np.ndarray,
     return res.mean(axis=1)
 
 
+def reference_residual(xyz: np.ndarray, neighbours: np.ndarray, voxels: np.ndarray,
+                       R: np.ndarray, t: np.ndarray, tree, tgt: np.ndarray,
+                       tgt_normals: np.ndarray, inlier_distance: float,
+                       rng: np.random.Generator, sample: int = 20_000) -> float:
+    """Median window residual (:func:`window_residual`) of about ``sample`` of ``voxels``
+    under their own motions (``R``, ``t`` indexed by voxel): the fit tests' scale (0 when
+    there are no voxels)."""
+    own = voxels[rng.random(len(voxels)) < sample / max(len(voxels), 1)]
+    if len(own) == 0:
+        own = voxels[:1]
+    if len(own) == 0:
+        return 0.0
+    return float(np.median(window_residual(xyz, neighbours, own, R[own], t[own], tree, tgt,
+                                           tgt_normals, inlier_distance)))
+
+
 def fill_motions(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarray, t: np.ndarray,
                  motion_key: np.ndarray, valid: np.ndarray, free: np.ndarray, tree,
                  tgt: np.ndarray, tgt_normals: np.ndarray, inlier_distance: float,
@@ -167,10 +183,7 @@ def fill_motions(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarray, t: np.n
         return take
     args = (xyz, neighbours)
     tgt_args = (tree, tgt, tgt_normals, inlier_distance)
-    own = ev[rng.random(len(ev)) < 20_000 / len(ev)]
-    if len(own) == 0:
-        own = ev[:1]
-    limit = max_ratio * float(np.median(window_residual(*args, own, R[own], t[own], *tgt_args)))
+    limit = max_ratio * reference_residual(*args, ev, R, t, *tgt_args, rng)
     kk = min(k, len(ev))
     d, j = cKDTree(xyz[ev]).query(xyz[fv], k=kk, distance_upper_bound=radius, workers=-1)
     d, j = d.reshape(len(fv), kk), j.reshape(len(fv), kk)

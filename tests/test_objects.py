@@ -220,17 +220,16 @@ def test_register_objects_without_target_components_finds_nothing():
     assert not out.found.any() and out.R.shape == (1, 3, 3)
 
 
-def test_object_options_are_validated():
+@pytest.mark.parametrize("option", [{"object_rotation_step_deg": 0.0},
+                                    {"object_grey_weight": -1.0},
+                                    {"object_score_ring": -1.0},
+                                    {"object_icp_distance": 0.0},
+                                    {"refit_rotation_deg": -1.0},
+                                    {"fill_radius": -0.5}])
+def test_object_options_are_validated(option):
     with pytest.raises(ConfigError):
-        validate(RunConfig(fine=FineConfig(object_rotation_step_deg=0.0)))
-    with pytest.raises(ConfigError):
-        validate(RunConfig(fine=FineConfig(object_grey_weight=-1.0)))
-    with pytest.raises(ConfigError):
-        validate(RunConfig(fine=FineConfig(object_score_ring=-1.0)))
-    with pytest.raises(ConfigError):
-        validate(RunConfig(fine=FineConfig(object_icp_distance=0.0)))
-    with pytest.raises(ConfigError):
-        validate(RunConfig(fine=FineConfig(refit_rotation_deg=-1.0)))
-    with pytest.raises(ConfigError):
-        validate(RunConfig(fine=FineConfig(fill_radius=-0.5)))
-    validate(RunConfig(fine=FineConfig(refit_rotation_deg=0.0, fill_radius=0.0)))   # off
+        validate(RunConfig(fine=FineConfig(**option)))
+
+
+def test_refit_by_turn_and_fill_switch_off_at_zero():
+    validate(RunConfig(fine=FineConfig(refit_rotation_deg=0.0, fill_radius=0.0)))
