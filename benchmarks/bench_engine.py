@@ -21,9 +21,9 @@ import time
 from pathlib import Path
 
 from dvf_geo.config import load_config
-from dvf_geo.evaluate import evaluate
-from dvf_geo.run import run
+from dvf_geo.products.evaluate import evaluate
 from dvf_geo.simulate import simulate
+from dvf_geo.workflow.run import run
 
 REGIONS = ("stable", "slide", "rigid_block", "boulder", "geometry_poor", "texture_poor")
 

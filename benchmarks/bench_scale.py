@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import psutil
 
-from dvf_geo.evaluate import evaluate
+from dvf_geo.products.evaluate import evaluate
 from dvf_geo.simulate import PRESETS, simulate
 
 DVFGEO = [sys.executable, "-m", "dvf_geo.cli"]

@@ -1,8 +1,47 @@
-"""dvf-geo: dense 3D displacement fields from two epochs of TLS point clouds and images."""
+"""dvf-geo: dense 3D displacement fields from two epochs of TLS point clouds and images.
 
+The public API, importable from here (the heavier parts load on first use):
+
+- point clouds: :class:`PointCloud`, :func:`read_points`, :func:`write_points`;
+- configuration: :class:`RunConfig`, :func:`load_config`;
+- the engine for one tile pair: :func:`estimate_tile` (a :class:`TileEstimate`);
+- the workflow: :func:`run` (``dvfgeo run``); the simulator is
+  :func:`dvf_geo.simulate.simulate` (``dvfgeo simulate``);
+- the products: :func:`read_dvf`, :func:`write_dvf`, :func:`write_gpkg`,
+  :func:`write_report`, :func:`compare`, :func:`evaluate`;
+- errors: every one is a :class:`DvfGeoError`.
+
+The layers, bottom up, are described in ``docs/architecture.md``.
+"""
+
+from importlib import import_module
+
+from .config import RunConfig, load_config
 from .errors import DvfGeoError
 from .io import PointCloud, read_points, write_points
 
 __version__ = "0.1.0"
 
-__all__ = ["DvfGeoError", "PointCloud", "read_points", "write_points", "__version__"]
+#: Names loaded on first use, and the module that defines each.
+_LAZY = {
+    "estimate_tile": "dvf_geo.engine", "TileEstimate": "dvf_geo.engine",
+    "run": "dvf_geo.workflow.run",
+    "read_dvf": "dvf_geo.products.laz", "write_dvf": "dvf_geo.products.laz",
+    "write_gpkg": "dvf_geo.products.gis", "write_report": "dvf_geo.products.report",
+    "compare": "dvf_geo.products.compare", "evaluate": "dvf_geo.products.evaluate",
+}
+
+__all__ = ["DvfGeoError", "PointCloud", "RunConfig", "load_config", "read_points",
+           "write_points", *_LAZY, "__version__"]
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        value = getattr(import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'dvf_geo' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

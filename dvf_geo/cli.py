@@ -144,8 +144,8 @@ def simulate(out, preset, seed, pose_error_px, no_images, overwrite, progress, q
               help="Also write the scores to this JSON file.")
 def evaluate(dvf, truth, json_path):
     """Score a displacement field against a simulated scene's ground truth."""
-    from .evaluate import evaluate as _evaluate, format_table
-    from .runinfo import write_json
+    from .atomic import write_json
+    from .products.evaluate import evaluate as _evaluate, format_table
 
     report = _evaluate(dvf, truth)
     click.echo(format_table(report))
@@ -173,7 +173,12 @@ def evaluate(dvf, truth, json_path):
 def compare(dvf, stations, out, radius, columns, stations_crs, station_radius, overwrite,
             progress, quiet):
     """Compare displacement fields with GNSS / total-station check points."""
-    from .compare import compare as _compare, format_table, parse_columns, parse_station_radius
+    from .products.compare import (
+        compare as _compare,
+        format_table,
+        parse_columns,
+        parse_station_radius,
+    )
 
     report = _compare(list(dvf), stations, out, radius, parse_columns(columns), stations_crs,
                       parse_station_radius(station_radius), overwrite, progress.log, progress)
@@ -227,7 +232,7 @@ def run(source, target, out, mode, source_images, source_cameras, target_images,
     OUT resumes without recomputing finished tiles.
     """
     from .config import load_config
-    from .run import run as _run
+    from .workflow.run import run as _run
 
     if workers is not None and scheduler is not None:
         raise click.UsageError("give --workers or --scheduler, not both")
@@ -269,7 +274,7 @@ def prepare(source, out, overwrite, progress, quiet):
 @progress_options
 def report(run_dir, compare_dir, out, overwrite, progress, quiet):
     """Write a self-contained HTML report (and PNG figures) of a run folder."""
-    from .report import write_report
+    from .products.report import write_report
 
     path = write_report(run_dir, compare_dir, out, overwrite, progress)
     if not quiet:

@@ -158,7 +158,7 @@ class FineConfig:
     #: Rounds of propagating motions to adjacent patches.
     propagation_rounds: int = 2
     #: After level integration, let voxels near motion boundaries take the best-fitting
-    #: motion among their neighbours' (see :func:`dvf_geo.integrate.local_motion_selection`).
+    #: motion among their neighbours' (see :func:`dvf_geo.engine.integrate.local_motion_selection`).
     local_selection: bool = True
     #: Rounds of it; each reaches one neighbourhood further (a round after the first tests
     #: only the motions that changed in the round before, at their neighbours).
@@ -166,7 +166,7 @@ class FineConfig:
     #: Then cut new patches from the unexplained voxels (source voxels without an estimate,
     #: target voxels no estimate explains), the connected components of voxels at most
     #: ``residual_edge_factor`` voxels apart, and fit them too (moving boulders; see
-    #: :mod:`dvf_geo.residual`; 3d and fusion modes). A component's motion goes only to
+    #: :mod:`dvf_geo.engine.residual`; 3d and fusion modes). A component's motion goes only to
     #: the voxels it fits; these estimates count as level 1 (the finest patches).
     unexplained_patches: bool = True
     residual_edge_factor: float = 2.0
@@ -183,7 +183,7 @@ class FineConfig:
     #: up to ``object_max_rotation_deg``; 0 switches it off), matching by position and,
     #: if ``object_grey_weight`` > 0 and both epochs have colours, by position and grey
     #: too (metres per grey standard deviation; off by default: a turned boulder is lit
-    #: differently; see :mod:`dvf_geo.objects`).
+    #: differently; see :mod:`dvf_geo.engine.objects`).
     #: Source components spread wider than ``object_max_radius`` (RMS distance of their
     #: points to their centre, m) are not objects and are left out.
     object_max_rotation_deg: float = 35.0
@@ -212,7 +212,7 @@ class FineConfig:
     object_grey_score: bool = False
     #: Voxels of the unexplained components still without an estimate try the motions
     #: of the estimated voxels within ``fill_radius`` metres and take the best that fits
-    #: (see :func:`dvf_geo.integrate.fill_motions`; 0: never).
+    #: (see :func:`dvf_geo.engine.integrate.fill_motions`; 0: never).
     fill_radius: float = 2.0
 
 

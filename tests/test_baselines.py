@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import shared
-from dvf_geo.baselines import (c2c_displacements, m3c2_displacements,
-                               piecewise_icp_displacements)
+
+from dvf_geo.baselines import c2c_displacements, m3c2_displacements, piecewise_icp_displacements
 from dvf_geo.config import M3C2Config, PiecewiseICPConfig
-from dvf_geo.evaluate import evaluate
 from dvf_geo.io import read_points
-from dvf_geo.run import run
+from dvf_geo.products.evaluate import evaluate
+from dvf_geo.workflow.run import run
 
 
 def _autzen():

@@ -11,7 +11,7 @@ import pytest
 from dvf_geo.camera import project, read_colmap_model, visible
 from dvf_geo.errors import InputError, OutputExistsError
 from dvf_geo.io import read_points
-from dvf_geo.output import read_dvf
+from dvf_geo.products.laz import read_dvf
 from dvf_geo.simulate import PRESETS, simulate
 
 
@@ -102,6 +102,7 @@ def test_images_and_cameras(tiny_scene):
 
 def test_same_seed_same_scene(tmp_path):
     from conftest import TINY
+
     from dvf_geo.simulate import Preset
 
     a = simulate(tmp_path / "a", Preset(**{**TINY, "points": 5000}), seed=11)

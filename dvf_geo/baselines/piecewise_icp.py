@@ -10,7 +10,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..config import PiecewiseICPConfig
-from ..fine import apply, icp
+from ..engine.fine import apply, icp
 
 
 def piecewise_icp_displacements(source: np.ndarray, target: np.ndarray,

@@ -117,7 +117,7 @@ class EpochFile:
                                   self.path) from None
 
     def count_grid(self, grid) -> np.ndarray:
-        """Points per cell of ``grid`` (a :class:`dvf_geo.tiling.CountGrid`), in one
+        """Points per cell of ``grid`` (a :class:`dvf_geo.workflow.tiling.CountGrid`), in one
         streaming pass."""
         return sum((grid.count(xyz) for xyz in self.xyz_chunks()),
                    np.zeros(grid.shape, np.int64))

@@ -27,9 +27,9 @@ import numpy as np
 from pyproj import CRS
 
 from ..camera import Camera, CameraModel, ImagePose, write_colmap_model
+from ..dimensions import dvf_dimensions
 from ..errors import InputError, OutputExistsError
 from ..io import PointCloud, write_points
-from ..output import dvf_dimensions
 from ..resolution import mean_resolution
 from .scene import OUTLIER, REGIONS, build_scene
 from .sensors import Caster, angular_grid, camera_rays, render, scan

@@ -1,0 +1,61 @@
+"""Adaptive voxel downsampling that keeps the link between voxels and original points."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..resolution import voxel_keys
+
+
+@dataclass
+class Downsampled:
+    """Voxel centroids of a cloud and the voxel of every original point.
+
+    Parameters
+    ----------
+    xyz
+        (V, 3) float64 centroids (local coordinates of the tile).
+    grey
+        (V,) mean grey value in [0, 1], or None.
+    point_voxel
+        (N,) index of the voxel of each original point.
+    counts
+        (V,) number of original points per voxel.
+    size
+        Voxel edge length (m).
+    """
+
+    xyz: np.ndarray
+    grey: np.ndarray | None
+    point_voxel: np.ndarray
+    counts: np.ndarray
+    size: float
+
+    def __len__(self) -> int:
+        return len(self.xyz)
+
+
+def voxel_downsample(xyz: np.ndarray, size: float, grey: np.ndarray | None = None,
+                     origin: np.ndarray | None = None) -> Downsampled:
+    """Average points per voxel of edge ``size``.
+
+    Parameters
+    ----------
+    xyz
+        (N, 3) float64 points (already relative to a local origin).
+    size
+        Voxel edge (m), typically the tile's mean scan resolution.
+    grey
+        Optional (N,) grey values to average.
+    origin
+        Grid origin (shared by both epochs of a tile so their voxels align).
+    """
+    keys = voxel_keys(xyz, size, origin)
+    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    n = len(counts)
+    centroid = np.column_stack([np.bincount(inverse, xyz[:, k], minlength=n)
+                                for k in range(3)]) / counts[:, None]
+    g = None if grey is None else (np.bincount(inverse, grey, minlength=n) / counts)
+    return Downsampled(centroid, g, inverse.astype(np.int64), counts.astype(np.int64), size)

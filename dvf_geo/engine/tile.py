@@ -1,0 +1,153 @@
+"""The estimator of one tile pair: the method's stages in order, per tile.
+
+All coordinates are relative to a local origin of the tile (float64); float32 is used only
+for descriptors and partition features, never for coordinates that carry the result.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..config import RunConfig
+from ..progress import silent
+from ..resolution import mean_resolution
+from ..timing import Timer
+from .coarse2d import Imagery, tile_image_matches
+from .coarse3d import PointMatches, feature_matches
+from .descriptors import make_descriptor
+from .epoch import TileMatches, prepare_epoch
+from .fine import apply
+from .integrate import integrate_levels, select_locally
+from .levels import VOXEL_FIELDS, estimate_level, no_motions
+from .unexplained import fill_components, unexplained_pass
+
+
+@dataclass
+class TileEstimate:
+    """Per source point of a tile: the estimate and what supports it."""
+
+    displacement: np.ndarray   # (N, 3), NaN where none
+    level: np.ndarray          # (N,) uint8, 0: none
+    patch: np.ndarray          # (N,) int64 patch id at the chosen level (-1: none)
+    madd: np.ndarray           # (N,) MADD of the patch match (NaN if not from matches)
+    residual: np.ndarray       # (N,) ICP RMS distance of the patch (m)
+    inliers: np.ndarray        # (N,) share of the patch's points fitting the target
+    image: np.ndarray          # (N,) uint8, 1: the motion is anchored by image matches
+    resolution: float
+    stats: dict
+
+
+def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
+                  src_grey: np.ndarray | None = None, tgt_grey: np.ndarray | None = None,
+                  timer: Timer | None = None, progress=silent, imagery: Imagery | None = None,
+                  mode: str = "3d", origin: np.ndarray | None = None,
+                  core: np.ndarray | None = None) -> TileEstimate:
+    """Estimate the displacement of every source point of a tile pair.
+
+    Parameters
+    ----------
+    src_xyz, tgt_xyz
+        (N, 3), (M, 3) float64 points of the tile in the epochs' (world) frame.
+    cfg
+        Run configuration.
+    src_grey, tgt_grey
+        Optional grey values in [0, 1] (used by the partition).
+    timer
+        Collects time per stage.
+    progress
+        ``progress(stage, fraction)`` callback (fractions of this tile).
+    imagery
+        Both epochs' images and the matcher (modes ``2d`` and ``fusion``).
+    mode
+        ``3d`` (point descriptors), ``2d`` (lifted image matches) or ``fusion`` (both).
+    origin
+        Local origin to subtract (default: the smallest source coordinates).
+    core
+        Indices of the source points whose motion is wanted (default: all); the others
+        (a tile's context) still shape the partition, but only patches that reach a core
+        point are estimated.
+    """
+    timer = timer or Timer()
+    rng = np.random.default_rng(cfg.seed)
+    origin = src_xyz.min(axis=0) if origin is None else np.asarray(origin, np.float64)
+    s_local, t_local = src_xyz - origin, tgt_xyz - origin
+    use2d = imagery is not None and mode in ("2d", "fusion")
+    with timer.stage("resolution"):
+        res = mean_resolution(s_local, cfg.sampling.resolution_sample, cfg.seed)
+    voxel = cfg.sampling.voxel_factor * res
+    grid0 = np.minimum(s_local.min(axis=0), t_local.min(axis=0))
+    descriptor = None if use2d and mode == "2d" else make_descriptor(cfg.descriptor)
+    progress("partition and descriptors", 0.05)
+    with timer.stage("partition_descriptors"):
+        src = prepare_epoch(s_local, src_grey, voxel, grid0, cfg, descriptor)
+        tgt = prepare_epoch(t_local, tgt_grey, voxel, grid0, cfg, descriptor)
+    progress("point matches", 0.4)
+    with timer.stage("point_matches"):
+        i, j, c = feature_matches(src.ds.xyz[src.kp], src.feat, tgt.ds.xyz[tgt.kp], tgt.feat,
+                                  cfg.max_displacement, cfg.coarse.k_point_matches)
+        matches = PointMatches(src.kp[i], tgt.kp[j], c)
+        tree = cKDTree(tgt.ds.xyz)
+    stats = {"mode": mode if use2d else "3d", "resolution": res,
+             "voxel": voxel, "source_voxels": len(src.ds), "target_voxels": len(tgt.ds),
+             "keypoints": [len(src.kp), len(tgt.kp)], "point_matches": len(matches)}
+    lifted = None
+    if use2d:
+        progress("image matching", 0.45)
+        with timer.stage("image_matching"):
+            lifted, stats["images"] = tile_image_matches(src, tgt, imagery, origin, tree, cfg)
+    pm = TileMatches(src, tgt, matches, lifted)
+    focus = None
+    if core is not None and len(core) < len(s_local):
+        focus = np.zeros(len(src.ds), bool)
+        focus[src.ds.point_voxel[core]] = True
+    per_level = []
+    for n, lev in enumerate(cfg.levels):
+        progress(f"level {lev}", 0.5 + 0.45 * n / len(cfg.levels))
+        with timer.stage(f"level{lev}"):
+            per_level.append(estimate_level(src, tgt, src.levels[lev - 1],
+                                            tgt.levels[lev - 1], f"level{lev}", matches, pm,
+                                            tree, cfg, rng, stats, focus))
+    chosen_v = integrate_levels([r["valid"] for r in per_level], tuple(cfg.levels))
+    nv = len(src.ds)
+    # the chosen motion of every voxel and what supports it (the keys of a level's result)
+    vox = no_motions(nv)
+    for k, lev in enumerate(cfg.levels):
+        sel = chosen_v == lev
+        for f in VOXEL_FIELDS:
+            vox[f][sel] = per_level[k][f][sel]
+    if cfg.fine.local_selection and src.neighbours.shape[1]:
+        with timer.stage("local_selection"):
+            chosen_v, vox, stats["local_selection_changed"] = select_locally(
+                src.ds.xyz, src.neighbours, chosen_v, vox, tree, tgt.ds.xyz, tgt.normals,
+                cfg.fine.inlier_factor * voxel, cfg.fine.max_rmse_ratio,
+                cfg.fine.local_selection_rounds, voxel)
+    eligible = None
+    if cfg.fine.unexplained_patches and len(src.kp) and len(tgt.kp):
+        with timer.stage("unexplained"):
+            r = unexplained_pass(src, tgt, chosen_v > 0, vox["R"], vox["t"], pm, tree, cfg,
+                                 rng, stats, focus, (s_local, src_grey, t_local, tgt_grey))
+            sel = ((chosen_v == 0) | r["refit"]) & r["valid"]
+            offset = int(vox["patch"].max()) + 1          # patch ids apart from the levels'
+            for f in VOXEL_FIELDS:
+                vox[f][sel] = r[f][sel]
+            vox["patch"][sel] += offset
+            chosen_v[sel] = 1                 # finer than any level's patches
+            eligible = r["component"]
+    if eligible is not None and cfg.fine.fill_radius > 0:
+        with timer.stage("fill"):
+            chosen_v, vox = fill_components(src, tgt, chosen_v, vox, eligible, tree, cfg, rng,
+                                            stats)
+    # every original point takes the motion of its voxel
+    pv = src.ds.point_voxel
+    chosen = chosen_v[pv]
+    disp = apply(vox["R"], vox["t"], pv, s_local) - s_local
+    disp[chosen == 0] = np.nan
+    patch = np.where(chosen > 0, vox["patch"][pv], -1)
+    progress("tile done", 1.0)
+    stats["estimated_points"] = int((chosen > 0).sum())
+    return TileEstimate(disp, chosen.astype(np.uint8), patch, vox["madd"][pv], vox["rmse"][pv],
+                        vox["frac"][pv], (vox["anchored"][pv] & (chosen > 0)).astype(np.uint8),
+                        res, stats)

@@ -1,0 +1,175 @@
+"""Where the tile tasks run: in this process, or on Dask (a local cluster or a scheduler).
+
+Tasks already stored under the run's fingerprint are not run again. On Dask, a task is
+retried when it raises and re-run elsewhere when its worker dies (Dask's
+``allowed-failures``); a tile that still fails is recorded as failed and the run goes on.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from typing import Callable
+
+import numpy as np
+
+from .tasks import TileTask, run_task, stored_record
+
+OnDone = Callable[[TileTask, dict], None]
+
+
+class TileProgress:
+    """Counts tiles done, running and failed, and estimates the time left."""
+
+    def __init__(self, total: int, parallel: int, progress) -> None:
+        self.total, self.parallel = total, max(1, parallel)
+        self.progress = progress
+        self.done = self.failed = 0
+        self.durations: list[float] = []
+
+    def text(self) -> str:
+        left = self.total - self.done - self.failed
+        running = min(self.parallel, left)
+        eta = ""
+        if self.durations and left:
+            per = float(np.mean(self.durations)) / self.parallel
+            eta = f", about {per * left / 60:.1f} min left"
+        return (f"tiles {self.done}/{self.total} done, {running} running, "
+                f"{self.failed} failed{eta}")
+
+    def finished(self, rec: dict, seconds: float | None) -> None:
+        if rec.get("status") == "failed":
+            self.failed += 1
+        else:
+            self.done += 1
+            if seconds is not None and not rec.get("resumed"):
+                self.durations.append(seconds)
+        self.progress(self.text(), (self.done + self.failed) / max(self.total, 1))
+
+
+#: This process's OpenMP thread count, read before any Dask nanny rewrites the variable.
+_OMP = os.environ.get("OMP_NUM_THREADS") or str(os.cpu_count() or 1)
+
+
+def omp_threads() -> str:
+    """The OpenMP thread count of this process (``OMP_NUM_THREADS`` or the cores)."""
+    return _OMP
+
+
+def local_cluster(workers: int, memory_limit: str = "auto"):
+    """A local Dask cluster of single-threaded worker processes whose OpenMP thread count is
+    this process's.
+
+    Cut pursuit splits its work by OpenMP thread, so the partition depends on their number:
+    with the same count, a Dask run equals the sequential one. (Dask's nanny sets
+    ``OMP_NUM_THREADS=1`` for workers, and in this process too, unless told otherwise.)
+    """
+    import dask
+    from dask.distributed import LocalCluster
+
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.OMP_NUM_THREADS": _OMP}):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            memory_limit=memory_limit, dashboard_address=":0",
+                            silence_logs=logging.ERROR, env={"OMP_NUM_THREADS": _OMP})
+
+
+def _seconds(rec: dict) -> float | None:
+    return rec.get("timings_s", {}).get("total")
+
+
+def _failed(exc: BaseException) -> dict:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return {"status": "failed", "error": f"{type(exc).__name__}: {text[:300]}"}
+
+
+def execute(tasks: list[TileTask], on_done: OnDone, progress=None, log=print,
+            workers: int | None = None, scheduler: str | None = None,
+            memory_limit: str = "auto", retries: int = 2) -> dict:
+    """Run the tile tasks; call ``on_done(task, record)`` as each finishes.
+
+    Parameters
+    ----------
+    tasks
+        The run's tile tasks.
+    on_done
+        Called in this process for every tile (stored, finished or failed).
+    progress, log
+        ``progress(text, fraction)`` and a one-line message sink.
+    workers
+        Run on a local Dask cluster of this many worker processes (one thread each).
+    scheduler
+        Address of an existing Dask scheduler (its workers need dvf-geo installed and the
+        inputs and output folder on shared storage).
+    memory_limit
+        Memory limit of each local worker (Dask's syntax: ``"4GB"``, ``"auto"``).
+    retries
+        Further attempts of a task that raised.
+
+    Returns
+    -------
+    dict
+        How the tasks ran (``executor``, ``workers``, ``dashboard``, ``failed``).
+    """
+    progress = progress or (lambda s, f: None)
+    todo = []
+    tracker = TileProgress(len(tasks), workers or 1, progress)
+    for task in tasks:
+        rec = stored_record(task)
+        if rec is None:
+            todo.append(task)
+        else:
+            on_done(task, rec)
+            tracker.finished(rec, None)
+    if workers is None and scheduler is None:
+        for task in todo:
+            base = (tracker.done + tracker.failed) / max(len(tasks), 1)
+            step = lambda s, f, b=base: progress(   # noqa: E731
+                f"{tracker.text()}: tile {task.tile.index} {s}", b + f / max(len(tasks), 1))
+            try:
+                rec = run_task(task, step)
+            except Exception as exc:  # recorded; the other tiles go on
+                if os.environ.get("DVFGEO_DEBUG"):
+                    raise
+                rec = _failed(exc)
+            on_done(task, rec)
+            tracker.finished(rec, _seconds(rec))
+        return {"executor": "sequential", "omp_threads": omp_threads(),
+                "failed": tracker.failed}
+    return _dask(todo, on_done, tracker, log, workers, scheduler, memory_limit, retries)
+
+
+def _dask(todo: list[TileTask], on_done: OnDone, tracker: TileProgress, log,
+          workers: int | None, scheduler: str | None, memory_limit: str, retries: int) -> dict:
+    from dask.distributed import Client, as_completed
+
+    cluster, omp = None, omp_threads()
+    if scheduler is None:
+        cluster = local_cluster(workers, memory_limit)
+        client = Client(cluster)
+    else:
+        client = Client(scheduler)
+    try:
+        n = len(client.scheduler_info()["workers"])
+        tracker.parallel = max(1, n)
+        log(f"Dask: {n} worker(s), dashboard {client.dashboard_link}")
+        futures = {}
+        for task in todo:
+            key = f"dvfgeo-tile-{task.tile.index:04d}-{task.fingerprint}"
+            fut = client.submit(run_task, task, key=key, retries=retries, pure=False)
+            futures[fut] = task
+        for fut in as_completed(list(futures)):
+            task = futures[fut]
+            try:
+                rec = fut.result()
+            except Exception as exc:  # after Dask's retries: recorded, the run goes on
+                rec = _failed(exc)
+            on_done(task, rec)
+            tracker.finished(rec, _seconds(rec))
+            fut.release()
+        return {"executor": "dask", "scheduler": scheduler or "local", "workers": n,
+                "omp_threads": omp if cluster is not None else None,
+                "dashboard": client.dashboard_link, "failed": tracker.failed}
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

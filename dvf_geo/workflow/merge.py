@@ -1,0 +1,121 @@
+"""The merge: tile results streamed into ``displacements.laz`` and ``displacements.gpkg``.
+
+One tile at a time is held: its source core is read again from the input (the same
+bounded read as its task, hence the same points in the same order), joined with the
+stored result and appended to the outputs, so the whole field is never in memory. The
+output holds every source point once, tile after tile.
+"""
+
+from __future__ import annotations
+
+from contextlib import ExitStack
+from pathlib import Path
+
+import numpy as np
+
+from ..dimensions import DVF_DESCRIPTIONS, dvf_dimensions
+from ..io.las import LasStreamWriter
+from ..products.gis import DEFAULT_ARROWS, FieldLayers
+from ..resolution import mean_resolution, voxel_keys
+from .tasks import TileTask, load_result, read_core
+
+#: Extra dimensions of displacements.laz beyond the contract's, with their types.
+EXTRA_DIMS = {"DVFPatch": np.int32, "DVFMADD": np.float32, "DVFResidual": np.float32,
+              "DVFInliers": np.float32, "DVFImage": np.uint8, "DVFTile": np.int32}
+EXTRA_DESCRIPTIONS = {"DVFPatch": "patch id at the chosen level", "DVFMADD": "MADD (m)",
+                      "DVFResidual": "ICP RMS residual (m)",
+                      "DVFInliers": "share of patch fitting target",
+                      "DVFImage": "1: motion anchored by image matches",
+                      "DVFTile": "tile index"}
+#: displacements.gpkg's names of the extra dimensions.
+GPKG_COLUMNS = {"DVFPatch": "patch", "DVFMADD": "madd", "DVFResidual": "residual",
+                "DVFInliers": "inliers", "DVFImage": "image_anchored", "DVFTile": "tile"}
+_SOURCE_FIELDS = {"DVFPatch": "patch", "DVFMADD": "madd", "DVFResidual": "residual",
+                  "DVFInliers": "inliers", "DVFImage": "image"}
+
+
+def _empty(n: int) -> dict[str, np.ndarray]:
+    return {"displacement": np.full((n, 3), np.nan), "level": np.zeros(n, np.uint8),
+            "patch": np.full(n, -1), "madd": np.full(n, np.nan), "residual": np.full(n, np.nan),
+            "inliers": np.full(n, np.nan), "image": np.zeros(n, np.uint8)}
+
+
+def coverage_resolution(records: dict[int, dict]) -> float | None:
+    """The mean scan resolution of the source: the tiles' values weighted by core points."""
+    res = [(r["resolution"], r["core_points"]) for r in records.values()
+           if r.get("status") == "done" and r.get("resolution")]
+    if not res:
+        return None
+    v, w = np.array(res, dtype=np.float64).T
+    return float(np.sum(v * w) / max(np.sum(w), 1))
+
+
+def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points: int,
+          progress=None) -> dict:
+    """Write the products from the stored tile results; return the run's counts.
+
+    Parameters
+    ----------
+    tasks
+        All tile tasks of the run, in tile order.
+    records
+        Tile index to its record (``status`` done, skipped or failed).
+    out
+        Output folder.
+    max_points
+        Most points in the GeoPackage's point layer (shared among tiles by estimates).
+
+    Returns
+    -------
+    dict
+        ``source_points``, ``estimated_points``, ``per_level``, ``mean_resolution_m``,
+        ``coverage`` and ``gpkg`` (see :meth:`FieldLayers.write`).
+    """
+    progress = progress or (lambda s, f: None)
+    estimated = sum(r.get("estimated", 0) for r in records.values()) or 1
+    res = coverage_resolution(records)
+    origin = tasks[0].source.lo
+    layers = FieldLayers(tasks[0].source.crs)
+    n_points, per_level = 0, np.zeros(4, np.int64)
+    keys_all, keys_valid = [], []
+    writer = None
+    with ExitStack() as stack:             # the LAZ is renamed into place only if all went well
+        for k, task in enumerate(tasks):
+            progress(f"merge: tile {k + 1}/{len(tasks)}", k / len(tasks))
+            ctx, core = read_core(task, margin=0.0)
+            cloud = ctx.subset(core)
+            if res is None and len(cloud) > 1:
+                res = mean_resolution(cloud.xyz, 100_000)
+            data = load_result(task, cloud.xyz) \
+                if records[task.tile.index].get("status") == "done" else None
+            data = data or _empty(len(cloud))
+            dims = dvf_dimensions(data["displacement"], data["level"])
+            extra = {name: data[f].astype(EXTRA_DIMS[name])
+                     for name, f in _SOURCE_FIELDS.items()}
+            extra["DVFTile"] = np.full(len(cloud), task.tile.index, np.int32)
+            if writer is None:
+                types = {k2: v.dtype for k2, v in dims.items()} | EXTRA_DIMS
+                writer = stack.enter_context(LasStreamWriter(
+                    out / "displacements.laz", cloud.subset(slice(0, 0)), types,
+                    {**DVF_DESCRIPTIONS, **EXTRA_DESCRIPTIONS}))
+            writer.write(cloud, dims | extra)
+            level = dims["DVFLevel"]
+            est = int((level > 0).sum())
+            layers.add(cloud.xyz, data["displacement"], level,
+                       {GPKG_COLUMNS[n]: v for n, v in extra.items()},
+                       max(1, int(np.ceil(max_points * est / estimated))),
+                       arrows=max(1, int(np.ceil(DEFAULT_ARROWS * est / estimated))))
+            n_points += len(cloud)
+            per_level += np.bincount(level, minlength=4)[:4]
+            if res is not None and len(cloud):
+                keys = voxel_keys(cloud.xyz, res, origin)
+                keys_all.append(np.unique(keys))
+                keys_valid.append(np.unique(keys[level > 0]))
+    progress("merge: GeoPackage", 0.99)
+    gpkg = layers.write(out / "displacements.gpkg")
+    union = lambda parts: len(np.unique(np.concatenate(parts))) if parts else 0  # noqa: E731
+    return {"source_points": n_points, "estimated_points": int(per_level[1:].sum()),
+            "per_level": {str(k): int(per_level[k]) for k in (1, 2, 3)},
+            "mean_resolution_m": res,
+            "coverage": union(keys_valid) / max(union(keys_all), 1),
+            "gpkg": gpkg}

@@ -1,0 +1,245 @@
+"""``dvfgeo run``: estimate a displacement field and write the run's products."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+
+import numpy as np
+
+from .. import __version__
+from ..atomic import prepare_out_dir, write_json
+from ..baselines import c2c_displacements, m3c2_displacements, piecewise_icp_displacements
+from ..config import RunConfig
+from ..engine import Imagery
+from ..errors import InputError
+from ..products.gis import write_gpkg
+from ..products.laz import write_dvf
+from ..progress import silent
+from ..resolution import mean_resolution, spatial_coverage
+from ..timing import Timer
+from .cluster import execute
+from .epochs import load_epochs, open_epochs
+from .merge import merge
+from .records import versions
+from .tasks import ImageFolders, fingerprint, plan
+
+PRODUCTS = ("displacements.laz", "displacements.gpkg", "run.json", "displacements.copc.laz")
+#: Most points in displacements.gpkg's point layer (more are thinned on a voxel grid).
+GPKG_MAX_POINTS = 200_000
+METHODS = ("dvf", "c2c", "m3c2", "piecewise-icp")
+_IMAGE_OPTIONS = ("source_images", "source_cameras", "target_images", "target_cameras")
+
+
+def _imagery(images: dict, cfg: RunConfig, samples: dict, log) -> tuple[Imagery | None, str, dict]:
+    """Load and check both epochs' images; the mode in force and what run.json records."""
+    from ..camera import image_fov_points_count
+    from ..engine.views import load_image_set
+    from ..matchers import make_matcher
+
+    given = {k: v for k, v in images.items() if v is not None}
+    if given and len(given) < 4:
+        missing = ", ".join("--" + k.replace("_", "-") for k in _IMAGE_OPTIONS if k not in given)
+        raise InputError(f"images need both epochs' images and cameras; missing {missing}")
+    mode = cfg.mode or ("fusion" if given else "3d")
+    if mode == "3d" or not given:
+        if mode != "3d":
+            raise InputError(f"mode {mode} needs --source-images, --source-cameras, "
+                             "--target-images and --target-cameras")
+        return None, mode, {}
+    record: dict = {}
+    sets = {}
+    for epoch in ("source", "target"):
+        iset = load_image_set(given[f"{epoch}_images"], given[f"{epoch}_cameras"])
+        counts = image_fov_points_count(samples[epoch](), iset.model)
+        blind = [iset.model.images[i].name for i, c in counts.items() if c == 0]
+        if blind:
+            log(f"{given[f'{epoch}_cameras']}: {len(blind)} image(s) see no point of the "
+                f"{epoch} cloud and are ignored ({', '.join(blind[:3])}"
+                f"{', ...' if len(blind) > 3 else ''})")
+        record[epoch] = iset.to_dict() | {"images_seeing_no_point": blind}
+        if len(blind) == len(counts):
+            if mode == "2d":
+                raise InputError(f"no camera sees any point of the {epoch} cloud",
+                                 given[f"{epoch}_cameras"])
+            reason = f"no camera of the {epoch} epoch sees any point of its cloud"
+            log(f"{given[f'{epoch}_cameras']}: {reason}; falling back to 3d mode")
+            return None, "3d", record | {"fallback": reason}
+        sets[epoch] = iset
+    ic = cfg.images
+    matcher = make_matcher(ic.matcher, weights=ic.weights, max_keypoints=ic.max_keypoints,
+                           threads=ic.threads)
+    return Imagery(sets["source"], sets["target"], matcher), mode, record
+
+
+def _baseline(method: str, src: np.ndarray, tgt: np.ndarray, cfg: RunConfig) -> np.ndarray:
+    if method == "c2c":
+        return c2c_displacements(src, tgt, cfg.max_displacement)
+    if method == "m3c2":
+        return m3c2_displacements(src, tgt, cfg.m3c2, cfg.max_displacement)[0]
+    if method == "piecewise-icp":
+        return piecewise_icp_displacements(src, tgt, cfg.piecewise_icp)
+    raise ValueError(f"unknown method {method!r}")
+
+
+def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.PathLike,
+        cfg: RunConfig | None = None, method: str = "dvf", overwrite: bool = False,
+        progress=silent, log=print, source_images=None, source_cameras=None,
+        target_images=None, target_cameras=None, workers: int | None = None,
+        scheduler: str | None = None, worker_memory: str = "auto", copc: bool = False) -> dict:
+    """Estimate the displacement field from ``source`` to ``target`` into ``out``.
+
+    Parameters
+    ----------
+    source, target
+        The two epochs (LAS/LAZ/COPC/PLY). COPC files are read tile by tile through their
+        octree; other files are streamed once per tile.
+    out
+        Output folder (``displacements.laz``, ``displacements.gpkg``, ``run.json``).
+    cfg
+        Run configuration (defaults: :class:`RunConfig`).
+    method
+        ``dvf`` (the fusion method's engine) or a baseline in :data:`METHODS`.
+    overwrite
+        Replace existing products (and drop stored tile results).
+    progress
+        Callback ``progress(stage, fraction)``.
+    log
+        Callback for warnings (one line each).
+    source_images, source_cameras, target_images, target_cameras
+        Folders of each epoch's images and COLMAP text model (modes fusion and 2d).
+    workers, scheduler, worker_memory
+        Run the tiles on a local Dask cluster of ``workers`` processes (each limited to
+        ``worker_memory``) or on the Dask scheduler at ``scheduler``; in this process
+        when both are None.
+    copc
+        Also write ``displacements.copc.laz``, a COPC copy of the field (streamed from
+        ``displacements.laz``).
+
+    Returns
+    -------
+    dict
+        The content of ``run.json``.
+    """
+    cfg = cfg or RunConfig()
+    prepare_out_dir(out, PRODUCTS, overwrite, create=False)
+    if method != "dvf":
+        return _run_baseline(source, target, out, cfg, method, overwrite, progress)
+    timer = Timer()
+    progress("read", 0.0)
+    with timer.stage("read"):
+        src, tgt = open_epochs(source, target, cfg.max_displacement)
+        folders = dict(zip(_IMAGE_OPTIONS, (source_images, source_cameras, target_images,
+                                            target_cameras)))
+        samples = {"source": lambda: src.sample(20_000), "target": lambda: tgt.sample(20_000)}
+        imagery, mode, image_record = _imagery(folders, cfg, samples, log)
+    out = prepare_out_dir(out, PRODUCTS, overwrite)
+    work = out / ".tiles"
+    if overwrite:
+        shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True, exist_ok=True)
+    fp = fingerprint(src, tgt, cfg, mode, imagery)
+    progress("tiling", 0.01)
+    with timer.stage("tiling"):
+        images = ImageFolders(**{k: str(v) for k, v in folders.items()}) \
+            if imagery is not None else None
+        tasks = plan(src, tgt, cfg, mode, images, work, fp)
+    for epoch in (src, tgt):
+        if len(tasks) > 1 and not epoch.copc:
+            log(f"{epoch.path}: not COPC, so each of the {len(tasks)} tiles streams the whole "
+                "file; convert it once with dvfgeo prepare for bounded reads")
+    records: dict[int, dict] = {}
+    manifest = {"fingerprint": fp, "tiles": records}
+
+    def done(task, rec):
+        records[task.tile.index] = rec
+        if rec.get("status") == "skipped":
+            log(f"tile {task.tile.index}: skipped ({rec['reason']})")
+        elif rec.get("status") == "failed":
+            log(f"tile {task.tile.index}: failed, its points get no estimate ({rec['error']})")
+        write_json(work / "manifest.json", manifest)
+
+    t0 = time.perf_counter()
+    execution = execute(tasks, done, lambda s, f: progress(s, 0.03 + 0.85 * f), log,
+                        workers, scheduler, worker_memory)
+    timer.stages["tiles_wall"] = time.perf_counter() - t0
+    if execution["failed"] == len(tasks):
+        first = next(iter(records.values()))
+        raise InputError(f"every tile failed; the first: {first.get('error')}", source)
+    for rec in records.values():              # time per stage, summed over tiles
+        for k, v in rec.get("timings_s", {}).items():
+            if k not in ("total", "read"):
+                timer.stages[k] = timer.stages.get(k, 0.0) + v
+    progress("write", 0.9)
+    with timer.stage("write"):
+        counts = merge(tasks, records, out, GPKG_MAX_POINTS,
+                       lambda s, f: progress(s, 0.9 + 0.09 * f))
+        if copc:
+            from ..io.copc import prepare_copc
+
+            progress("write COPC copy", 0.99)
+            prepare_copc(out / "displacements.laz", out / "displacements.copc.laz", True)
+    tiles = [{**t.tile.to_dict(), **records[t.tile.index]} for t in tasks]
+    gpkg = counts.pop("gpkg")
+    info = {
+        **_header(source, target, cfg, method, mode, image_record, timer),
+        "execution": execution,
+        "counts": {"source_points": counts["source_points"], "target_points": tgt.count,
+                   "estimated_points": counts["estimated_points"],
+                   "per_level": counts["per_level"],
+                   "tiles": len(tasks), "tiles_failed": execution["failed"]},
+        "mean_resolution_m": counts["mean_resolution_m"],
+        "coverage": counts["coverage"],
+        "tiles": tiles,
+        "gpkg": _gpkg_record(gpkg),
+    }
+    write_json(out / "run.json", info)
+    progress("done", 1.0)
+    return info
+
+
+def _header(source, target, cfg: RunConfig, method: str, mode: str | None, images: dict,
+            timer: Timer) -> dict:
+    """What every run.json starts with: versions, method, inputs, configuration, timings."""
+    return {"dvf_geo": __version__, "method": method, "mode": mode, "images": images,
+            "inputs": {"source": str(source), "target": str(target)},
+            "config": cfg.to_dict(), "versions": versions(), "timings_s": timer.to_dict()}
+
+
+def _gpkg_record(gpkg: dict) -> dict:
+    return {k: gpkg[k] for k in ("points", "estimated_points", "voxel_size_m", "arrows",
+                                 "arrow_spacing_m", "styles")}
+
+
+def _run_baseline(source, target, out, cfg: RunConfig, method: str, overwrite: bool,
+                  progress) -> dict:
+    """A baseline method on the whole epochs in memory (they are not tiled)."""
+    timer = Timer()
+    progress("read", 0.0)
+    with timer.stage("read"):
+        src, tgt = load_epochs(source, target, cfg.max_displacement)
+    out = prepare_out_dir(out, PRODUCTS, overwrite)
+    progress(method, 0.2)
+    with timer.stage(method):
+        d = _baseline(method, src.xyz, tgt.xyz, cfg)
+    level = np.where(np.isfinite(d).all(axis=1), 1, 0).astype(np.uint8)
+    progress("write", 0.92)
+    with timer.stage("write"):
+        write_dvf(out / "displacements.laz", src, d, level)
+        gpkg = write_gpkg(out / "displacements.gpkg", src, d, level, None, GPKG_MAX_POINTS)
+    res = mean_resolution(src.xyz, 200_000)
+    valid = level > 0
+    info = {
+        **_header(source, target, cfg, method, None, {}, timer),
+        "counts": {"source_points": len(src), "target_points": len(tgt),
+                   "estimated_points": int(valid.sum()),
+                   "per_level": {str(k): int((level == k).sum()) for k in (1, 2, 3)}},
+        "mean_resolution_m": res,
+        "coverage": spatial_coverage(src.xyz, valid, res),
+        "tiles": [],
+        "gpkg": _gpkg_record(gpkg),
+    }
+    write_json(out / "run.json", info)
+    progress("done", 1.0)
+    return info

@@ -1,0 +1,190 @@
+"""Tile pairs as independent, resumable tasks: plan from point counts, estimate, record.
+
+The plan comes from both epochs' point counts on a grid (one streaming pass over each
+file), never from loading an epoch. Each task reads its tile's context (core plus margin)
+from both files itself, estimates it, and stores its result atomically as
+``OUT/.tiles/tile_NNNN-<fingerprint>.npz``; the driver records each tile's status in
+``OUT/.tiles/manifest.json``. A result file whose name carries the run's fingerprint is
+finished by construction, so a rerun (even after the driver was killed) skips it.
+Every source point is estimated in exactly one tile (its core).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import atomic_path
+from ..config import RunConfig
+from ..engine import Imagery, estimate_tile
+from ..io import PointCloud
+from ..io.stream import EpochFile
+from ..timing import Timer
+from .tiling import CountGrid, Tile, plan_from_counts
+
+#: The per-point results of a tile.
+FIELDS = ("displacement", "level", "patch", "madd", "residual", "inliers", "image")
+MIN_TILE_POINTS = 50
+
+
+@dataclass(frozen=True)
+class ImageFolders:
+    """Where both epochs' images and COLMAP models are (workers load them themselves)."""
+
+    source_images: str
+    source_cameras: str
+    target_images: str
+    target_cameras: str
+
+
+@dataclass(frozen=True)
+class TileTask:
+    """Everything one tile pair needs; picklable, so it runs in any worker process."""
+
+    tile: Tile
+    source: EpochFile
+    target: EpochFile
+    cfg: RunConfig
+    mode: str
+    images: ImageFolders | None
+    work: str
+    fingerprint: str
+
+    @property
+    def result(self) -> Path:
+        """The tile's result file."""
+        return Path(self.work) / f"tile_{self.tile.index:04d}-{self.fingerprint}.npz"
+
+
+def context_bounds(task: TileTask, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """3-D box of the tile's core grown by ``margin`` in the plane."""
+    t = task.tile
+    lo, hi = np.full(3, -np.inf), np.full(3, np.inf)
+    for k, ax in enumerate(t.axes):
+        lo[ax], hi[ax] = t.lo[k] - margin, t.hi[k] + margin
+    return lo, hi
+
+
+def read_core(task: TileTask, margin: float | None = None) -> tuple[PointCloud, np.ndarray]:
+    """The source points of a tile within ``margin`` of its core (default: the source
+    context) and the positions of its core points among them."""
+    margin = task.cfg.source_margin if margin is None else margin
+    ctx = task.source.read(context_bounds(task, margin))
+    return ctx, np.flatnonzero(task.tile.core_mask(ctx.xyz))
+
+
+def fingerprint(source: EpochFile, target: EpochFile, cfg: RunConfig, mode: str,
+                imagery: Imagery | None) -> str:
+    """A digest of the inputs (files, their size and time) and the configuration."""
+    h = hashlib.sha256(json.dumps(cfg.to_dict(), sort_keys=True, default=str).encode())
+    h.update(mode.encode())
+    if imagery is not None:
+        for images in (imagery.source, imagery.target):
+            h.update(str(images.folder.resolve()).encode())
+            h.update(repr(sorted((p.name, p.qvec.tolist(), p.tvec.tolist())
+                                 for p in images.model.images.values())).encode())
+    for e in (source, target):
+        st = e.path.stat()
+        h.update(f"{e.path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{e.count}".encode())
+    return h.hexdigest()[:16]
+
+
+def plan(source: EpochFile, target: EpochFile, cfg: RunConfig, mode: str,
+         images: ImageFolders | None, work: Path, fp: str) -> list[TileTask]:
+    """The tile tasks of a run (one counting pass over each epoch)."""
+    lo, hi = np.minimum(source.lo, target.lo), np.maximum(source.hi, target.hi)
+    grid = CountGrid.covering(lo, hi)
+    counts = [e.count_grid(grid) for e in (source, target)]
+    tiles = plan_from_counts(grid, *counts, cfg.tiling.max_points_per_tile)
+    return [TileTask(t, source, target, cfg, mode, images, str(work), fp) for t in tiles]
+
+
+# ------------------------------------------------------------------ one task
+
+_IMAGERY: dict = {}     # per process: the loaded images and matcher of a run
+
+
+def _imagery(task: TileTask) -> Imagery | None:
+    if task.images is None or task.mode == "3d":
+        return None
+    key = (task.images, repr(task.cfg.images))
+    if key not in _IMAGERY:
+        from ..engine.views import load_image_set
+        from ..matchers import make_matcher
+
+        f, ic = task.images, task.cfg.images
+        _IMAGERY.clear()
+        _IMAGERY[key] = Imagery(load_image_set(f.source_images, f.source_cameras),
+                                load_image_set(f.target_images, f.target_cameras),
+                                make_matcher(ic.matcher, weights=ic.weights,
+                                             max_keypoints=ic.max_keypoints,
+                                             threads=ic.threads))
+    return _IMAGERY[key]
+
+
+def run_task(task: TileTask, progress=None) -> dict:
+    """Estimate one tile pair and store its result (atomically); return its record.
+
+    A result already stored under this run's fingerprint is not recomputed.
+    """
+    rec = stored_record(task)
+    if rec is not None:
+        return rec
+    timer = Timer()
+    with timer.stage("read"):
+        src, core = read_core(task)
+        tgt = task.target.read(context_bounds(task, task.cfg.margin))
+    rec = {"status": "done", "core_points": int(len(core)), "source_context": len(src),
+           "target_context": len(tgt), "worker_pid": os.getpid()}
+    if len(core) == 0:
+        rec |= {"status": "skipped", "reason": "no source points in the core"}
+    elif min(len(src), len(tgt)) < MIN_TILE_POINTS:
+        rec |= {"status": "skipped",
+                "reason": f"too few points (source {len(src)}, target {len(tgt)})"}
+    data: dict = {}
+    if rec["status"] == "done":
+        est = estimate_tile(src.xyz, tgt.xyz, task.cfg, src.grey, tgt.grey, timer,
+                            progress or (lambda s, f: None), _imagery(task), task.mode,
+                            core=core)
+        data = {f: getattr(est, f)[core] for f in FIELDS}
+        rec |= {"estimated": int((est.level[core] > 0).sum()), "resolution": est.resolution,
+                "stats": est.stats}
+    rec["timings_s"] = timer.to_dict()
+    data["checksum"] = np.array(_checksum(src.xyz[core]))
+    with atomic_path(task.result, suffix=".tmp.npz") as tmp:  # numpy keeps .npz as is
+        np.savez(tmp, record=json.dumps(rec, default=float), **data)
+    return rec
+
+
+def stored_record(task: TileTask) -> dict | None:
+    """The record of a tile finished by an earlier (interrupted) run, or None."""
+    if not task.result.exists():
+        return None
+    try:
+        with np.load(task.result) as data:
+            return {**json.loads(str(data["record"])), "resumed": True}
+    except (OSError, ValueError, KeyError):      # unreadable: compute it again
+        task.result.unlink(missing_ok=True)
+        return None
+
+
+def _checksum(xyz: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(xyz).tobytes()).hexdigest()[:16]
+
+
+def load_result(task: TileTask, core_xyz: np.ndarray) -> dict[str, np.ndarray] | None:
+    """A finished tile's per-point results, checked against its core points (None: none)."""
+    if not task.result.exists():
+        return None
+    with np.load(task.result) as data:
+        if "level" not in data.files:
+            return None
+        if str(data["checksum"]) != _checksum(core_xyz):
+            raise RuntimeError(f"{task.result}: the stored result does not belong to the "
+                               "points of its tile (inputs changed during the run?)")
+        return {f: data[f] for f in FIELDS}
