@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ from pyproj import CRS
 from dvf_geo.cli import main
 from dvf_geo.errors import ConfigError, OutputExistsError, PointCloudError
 from dvf_geo.io import PointCloud, read_points, write_points
+from dvf_geo.pdal import executor
 from dvf_geo.pdal.executor import build, load_pipeline, normalise, run_pipeline
 from dvf_geo.pdal.options import STAGES, resolve
 from dvf_geo.pdal.smrf import smrf
@@ -250,6 +252,48 @@ def test_splitter_buffered_tiles_cores_partition(tmp_path):
                         engine="builtin")
     assert len(info["outputs"]) == len(tiles) == len(list(tmp_path.glob("t_*.laz")))
     assert sum(o["points"] for o in info["outputs"]) == total
+
+
+class _Bindings:
+    """PDAL's Python bindings as far as dvfgeo uses them (``Pipeline(json).execute()``),
+    running the pipeline with the built-in executor: it names a ``#`` template's files as
+    PDAL does (numbered from 1)."""
+
+    class Pipeline:
+        def __init__(self, text: str) -> None:
+            self.stages = build(normalise(json.loads(text)))
+
+        def execute(self) -> int:
+            outputs = executor._builtin(self.stages, True, lambda m: None)
+            return sum(o["points"] for o in outputs)
+
+
+def test_bindings_path_reports_every_tile(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "pdal", _Bindings)
+    src = tmp_path / "in.laz"
+    xy = np.random.default_rng(8).uniform([0.0, 0.0], [250.0, 90.0], (3000, 2))
+    write_points(src, PointCloud(np.column_stack([xy, np.zeros(len(xy))])))
+    out = tmp_path / "tiles"
+    out.mkdir()
+    sets = [f"readers.las.filename={src}", f"writers.las.filename={out}/t_#.laz"]
+    info = run_pipeline(PIPELINES / "tile.json", sets)
+    assert info["engine"] == "pdal"
+    written = sorted(out.iterdir())
+    names = [f"t_{i}.laz" for i in range(1, len(written) + 1)]      # in PDAL's order
+    assert len(written) > 3 and [Path(o["filename"]).name for o in info["outputs"]] == names
+    assert [o["points"] for o in info["outputs"]] == [len(read_points(out / n)) for n in names]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+    stamp = [f.stat().st_mtime_ns for f in written]
+    with pytest.raises(OutputExistsError):          # the tiles exist: nothing replaced
+        run_pipeline(PIPELINES / "tile.json", sets)
+    assert [f.stat().st_mtime_ns for f in sorted(out.iterdir())] == stamp
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]
+    assert len(run_pipeline(PIPELINES / "tile.json", sets, overwrite=True)["outputs"]) \
+        == len(written)
+    one = run_pipeline(PIPELINES / "preprocess.json", [f"readers.las.filename={src}",
+                                                       f"writers.las.filename={tmp_path}/p.laz"])
+    assert one["outputs"] == [{"filename": str(tmp_path / "p.laz"),
+                               "points": len(read_points(tmp_path / "p.laz"))}]
 
 
 # ---------------------------------------------------------------- forms and errors

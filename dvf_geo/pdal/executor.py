@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
@@ -308,26 +309,54 @@ def _check_free(path: Path, overwrite: bool) -> None:
         raise OutputExistsError("output exists (use --overwrite to replace it)", path)
 
 
+def _point_count(path: Path) -> int:
+    """Points in a written LAS/LAZ/COPC file, from its header."""
+    import laspy
+
+    with laspy.open(path) as f:
+        return int(f.header.point_count)
+
+
 def _with_pdal(items: list[dict[str, Any]], overwrite: bool) -> list[dict[str, Any]]:
+    """Run with PDAL's bindings; every output is written under a temporary name first.
+
+    A writer's ``#`` template (one file per view, numbered from 1 by PDAL) writes into a
+    private folder beside its outputs; the files move out when the pipeline succeeded.
+    """
     import pdal  # the PDAL Python bindings
 
-    renames = []
+    renames: list[tuple[Path, Path]] = []       # (temporary file, output)
+    folders: list[tuple[Path, Path]] = []       # (temporary folder, output folder)
     for item in items:
         if str(item["type"]).startswith("writers."):
             path = Path(str(item["filename"]))
-            if "#" not in path.name:
+            if not path.parent.is_dir():
+                raise InputError("output folder does not exist", path.parent)
+            if "#" in path.name:
+                tmp = path.parent / f".{os.getpid()}.part.{len(folders)}"
+                folders.append((tmp, path.parent))
+                tmp.mkdir()
+                item["filename"] = str(tmp / path.name)
+            else:
                 _check_free(path, overwrite)
                 tmp = path.with_name(f".{os.getpid()}.part.{path.name}")
                 renames.append((tmp, path))
                 item["filename"] = str(tmp)
     try:
-        count = pdal.Pipeline(json.dumps({"pipeline": items})).execute()
+        pdal.Pipeline(json.dumps({"pipeline": items})).execute()
+        for tmp, parent in folders:
+            made = sorted(tmp.iterdir(), key=lambda f: (len(f.name), f.name))   # 2 before 10
+            renames += [(f, parent / f.name) for f in made]
+        for _, path in renames:
+            _check_free(path, overwrite)
         for tmp, path in renames:
             os.replace(tmp, path)
     finally:
         for tmp, _ in renames:
             tmp.unlink(missing_ok=True)
-    return [{"filename": str(p), "points": int(count)} for _, p in renames]
+        for tmp, _ in folders:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return [{"filename": str(p), "points": _point_count(p)} for _, p in renames]
 
 
 def run_pipeline(path: str | os.PathLike, sets: list[str] | tuple[str, ...] = (),
