@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import sys
@@ -48,6 +49,29 @@ def max_displacement_option(f):
     return click.option("--max-displacement", type=click.FloatRange(min=0, min_open=True),
                         default=None, help="Largest expected displacement (m; default 10 or "
                         "the configuration file's).")(f)
+
+
+class _Metres(click.ParamType):
+    """A finite length in metres, >= 0."""
+
+    name = "METRES"
+
+    def convert(self, value, param, ctx):
+        try:
+            x = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        if not math.isfinite(x) or x < 0:
+            self.fail(f"{value!r} is not a finite number >= 0", param, ctx)
+        return x
+
+
+def registration_error_option(f):
+    """``--registration-error``: the co-registration error of the epochs (1σ per axis)."""
+    return click.option("--registration-error", type=_Metres(), default=None,
+                        help="Co-registration error of the two epochs (m, 1σ per axis; "
+                        "default 0), added to every vector's and normal distance's "
+                        "uncertainty.")(f)
 
 
 class _Workers(click.ParamType):
@@ -221,11 +245,12 @@ def compare(dvf, stations, out, radius, columns, stations_crs, station_radius, o
 @click.option("--copc", is_flag=True, help="Also write displacements.copc.laz, a COPC copy "
               "of the field (streamed from displacements.laz).")
 @max_displacement_option
+@registration_error_option
 @overwrite_option
 @progress_options
 def run(source, target, out, mode, source_images, source_cameras, target_images,
         target_cameras, method, config_path, workers, scheduler, worker_memory, copc,
-        max_displacement, overwrite, progress, quiet):
+        max_displacement, registration_error, overwrite, progress, quiet):
     """Estimate the displacement field from SOURCE to TARGET.
 
     Tile pairs are independent: an interrupted run started again with the same inputs and
@@ -236,7 +261,8 @@ def run(source, target, out, mode, source_images, source_cameras, target_images,
 
     if workers is not None and scheduler is not None:
         raise click.UsageError("give --workers or --scheduler, not both")
-    cfg = load_config(config_path, max_displacement=max_displacement, mode=mode)
+    cfg = load_config(config_path, max_displacement=max_displacement, mode=mode,
+                      registration_error=registration_error)
     info = _run(source, target, out, cfg, method, overwrite, progress, progress.log,
                 source_images, source_cameras, target_images, target_cameras, workers,
                 scheduler, worker_memory, copc)

@@ -12,6 +12,7 @@ A TOML file mirrors the sections below; every key is optional::
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
@@ -293,6 +294,9 @@ class RunConfig:
     """Everything ``dvfgeo run`` needs; defaults follow the paper."""
 
     max_displacement: float = 10.0
+    #: Co-registration error of the two epochs (m, 1σ per axis), added in quadrature to
+    #: every covariance and normal distance variance; also the m3c2 baseline's reg_error.
+    registration_error: float = 0.0
     #: "3d", "2d" or "fusion" (images); None: fusion when images are given, else 3d.
     mode: str | None = None
     levels: tuple[int, ...] = (1, 2, 3)
@@ -332,6 +336,9 @@ def validate(cfg: RunConfig) -> None:
     """Raise :class:`ConfigError` for values outside their domain."""
     checks = [
         (cfg.max_displacement > 0, "max_displacement must be > 0"),
+        (isinstance(cfg.registration_error, (int, float))
+         and math.isfinite(cfg.registration_error) and cfg.registration_error >= 0,
+         "registration_error must be a finite number >= 0"),
         (cfg.mode in (None, "3d", "2d", "fusion"), "mode must be 3d, 2d or fusion"),
         (len(cfg.levels) > 0 and set(cfg.levels) <= {1, 2, 3}, "levels must be among 1, 2, 3"),
         (cfg.tiling.max_points_per_tile >= 1000, "tiling.max_points_per_tile must be >= 1000"),

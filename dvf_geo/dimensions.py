@@ -29,3 +29,94 @@ def dvf_dimensions(displacement: np.ndarray, level: np.ndarray) -> dict[str, np.
     d[level == 0] = np.nan
     return {"DisplacementX": d[:, 0], "DisplacementY": d[:, 1], "DisplacementZ": d[:, 2],
             "DisplacementMagnitude": np.linalg.norm(d, axis=1), "DVFLevel": level}
+
+
+#: Variance (m²) from which a direction counts as undetermined (contracts.md).
+DETERMINED_LIMIT = 1e4
+#: The variance (m²) given to a direction that a fit leaves free (above the limit).
+FREE_VARIANCE = 1e6
+#: 0.95 quantiles of χ² with 1, 2 and 3 degrees of freedom.
+CHI2_95 = np.array([np.nan, 3.841459, 5.991465, 7.814728])
+#: The six covariance entries, in the order of a stored (N, 6) covariance.
+COVARIANCE_NAMES = ("DVFCovXX", "DVFCovXY", "DVFCovXZ", "DVFCovYY", "DVFCovYZ", "DVFCovZZ")
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+#: The uncertainty dimensions of contracts.md, their types and descriptions.
+UNCERTAINTY_TYPES = {**{n: np.float64 for n in COVARIANCE_NAMES}, "DVFRank": np.uint8,
+                     "DVFLoD95": np.float32, "DVFSignificant": np.uint8,
+                     "DVFNormalX": np.float32, "DVFNormalY": np.float32,
+                     "DVFNormalZ": np.float32, "DVFNormalDistance": np.float32,
+                     "DVFNormalLoD95": np.float32}
+UNCERTAINTY_DESCRIPTIONS = {
+    **{n: f"covariance {n[-2:].lower()} (m2)" for n in COVARIANCE_NAMES},
+    "DVFRank": "determined directions (0-3)", "DVFLoD95": "95% detection level (m)",
+    "DVFSignificant": "1: differs from 0 at 95%", "DVFNormalX": "surface normal x (up)",
+    "DVFNormalY": "surface normal y (up)", "DVFNormalZ": "surface normal z (up)",
+    "DVFNormalDistance": "displacement along normal (m)",
+    "DVFNormalLoD95": "normal distance LoD95 (m)"}
+
+
+def full_covariance(cov6: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) symmetric matrices from (N, 6) entries xx, xy, xz, yy, yz, zz."""
+    out = np.empty((len(cov6), 3, 3))
+    for k, (i, j) in enumerate(_PAIRS):
+        out[:, i, j] = out[:, j, i] = cov6[:, k]
+    return out
+
+
+def largest_sigma(dims: dict[str, np.ndarray]) -> np.ndarray:
+    """The largest 1σ axis (m) of each vector's covariance in ``dims`` (NaN: no vector)."""
+    cov = full_covariance(np.column_stack([dims[n] for n in COVARIANCE_NAMES]))
+    out = np.full(len(cov), np.nan)
+    ok = np.isfinite(cov).all(axis=(1, 2))
+    out[ok] = np.sqrt(np.maximum(np.linalg.eigvalsh(cov[ok])[:, -1], 0.0))
+    return out
+
+
+def significance(displacement: np.ndarray, cov: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rank, LoD95 along the vector and the 95 % significance of (N, 3) vectors.
+
+    ``cov``: (N, 3, 3). Only the determined directions (variance below
+    :data:`DETERMINED_LIMIT`) count: the test is dᵀΣ⁺d > χ²_r over them.
+    """
+    n = len(displacement)
+    rank, lod, sig = np.zeros(n, np.uint8), np.full(n, np.nan), np.zeros(n, np.uint8)
+    ok = np.isfinite(displacement).all(axis=1) & np.isfinite(cov).all(axis=(1, 2))
+    if not ok.any():
+        return rank, lod, sig
+    d, lam, V = displacement[ok], *np.linalg.eigh(cov[ok])
+    det = lam < DETERMINED_LIMIT
+    r = det.sum(1)
+    proj = np.einsum("nij,ni->nj", V, d)                  # d in the eigenbasis
+    with np.errstate(divide="ignore", invalid="ignore"):
+        m2 = np.where(det, proj ** 2 / np.maximum(lam, 1e-30), 0.0).sum(1)
+        u = d / np.linalg.norm(d, axis=1, keepdims=True)
+    var_u = np.einsum("ni,nij,nj->n", u, cov[ok], u)
+    rank[ok] = r
+    lod[ok] = np.where(r > 0, np.sqrt(CHI2_95[np.maximum(r, 1)] * var_u), np.nan)
+    sig[ok] = (r > 0) & (m2 > CHI2_95[np.maximum(r, 1)])
+    return rank, lod, sig
+
+
+def uncertainty_dimensions(displacement: np.ndarray, cov6: np.ndarray, normal: np.ndarray,
+                           normal_distance: np.ndarray, normal_variance: np.ndarray,
+                           registration_error: float = 0.0) -> dict[str, np.ndarray]:
+    """The contract's uncertainty dimensions from a field's vectors, their (N, 6)
+    covariances, normals, normal distances and their variances.
+
+    The co-registration error (1σ per axis, m) is added in quadrature to every covariance
+    and to every normal distance's variance.
+    """
+    reg2 = float(registration_error) ** 2
+    d = np.asarray(displacement, np.float64)
+    cov6 = np.where(np.isfinite(d).all(axis=1)[:, None], cov6, np.nan)
+    cov = full_covariance(cov6) + reg2 * np.eye(3)
+    rank, lod, sig = significance(d, cov)
+    out = {name: cov[:, i, j] for name, (i, j) in zip(COVARIANCE_NAMES, _PAIRS)}
+    nd = np.asarray(normal_distance, np.float64)
+    nlod = 1.96 * np.sqrt(np.asarray(normal_variance, np.float64) + reg2)
+    out |= {"DVFRank": rank, "DVFLoD95": lod, "DVFSignificant": sig,
+            "DVFNormalX": normal[:, 0], "DVFNormalY": normal[:, 1], "DVFNormalZ": normal[:, 2],
+            "DVFNormalDistance": nd, "DVFNormalLoD95": np.where(np.isfinite(nd), nlod, np.nan)}
+    return {k: np.asarray(v).astype(UNCERTAINTY_TYPES[k]) for k, v in out.items()}

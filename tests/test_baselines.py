@@ -7,9 +7,10 @@ import pytest
 from conftest import shared
 
 from dvf_geo.baselines import c2c_displacements, m3c2_displacements, piecewise_icp_displacements
-from dvf_geo.config import M3C2Config, PiecewiseICPConfig
+from dvf_geo.config import M3C2Config, PiecewiseICPConfig, RunConfig
 from dvf_geo.io import read_points
 from dvf_geo.products.evaluate import evaluate
+from dvf_geo.products.laz import read_dvf
 from dvf_geo.workflow.run import run
 
 
@@ -82,3 +83,31 @@ def test_baseline_methods_run_end_to_end(tiny_scene, tmp_path, method):
     assert info["method"] == method and info["coverage"] > 0.3
     report = evaluate(tmp_path / method / "displacements.laz", tiny_scene)
     assert report["regions"]["stable"]["accurate_coverage"] > 0.3
+    cloud, d, level = read_dvf(tmp_path / method / "displacements.laz")
+    rank, nd = cloud.dims["DVFRank"], cloud.dims["DVFNormalDistance"].astype(float)
+    if method == "m3c2":       # a rank-1 vector: py4dgeo's distance and LoD along the normal
+        v = level > 0
+        lod = cloud.dims["DVFNormalLoD95"].astype(float)
+        assert np.isfinite(nd[v]).all() and np.isfinite(lod[v]).mean() > 0.99
+        assert (rank[v & np.isfinite(lod)] == 1).all()   # py4dgeo's LoD can be NaN alone
+        n = np.column_stack([cloud.dims[f"DVFNormal{a}"] for a in "XYZ"]).astype(float)
+        assert np.allclose(np.einsum("ij,ij->i", d[v], n[v]), nd[v], atol=1e-4)
+        assert (lod[v & np.isfinite(lod)] > 0).all()
+        assert 0.5 < report["overall"]["normal_calibration"] <= 1.0
+    else:                      # no uncertainty: rank 0, nothing significant, no normal
+        assert (rank == 0).all() and np.isnan(nd).all()
+        assert (cloud.dims["DVFSignificant"] == 0).all()
+
+
+def test_registration_error_reaches_m3c2s_lod(tiny_scene, tmp_path):
+    runs = {}
+    for reg in (0.0, 0.05):
+        cfg = RunConfig(registration_error=reg)
+        run(tiny_scene / "source.laz", tiny_scene / "target.laz", tmp_path / str(reg), cfg,
+            method="m3c2")
+        cloud, _, level = read_dvf(tmp_path / str(reg) / "displacements.laz")
+        runs[reg] = cloud.dims["DVFNormalLoD95"].astype(float)[level > 0]
+    # M3C2 adds it linearly: LoD = 1.96 (sqrt(σ1²/n1 + σ2²/n2) + reg)
+    ok = np.isfinite(runs[0.0])
+    assert ok.mean() > 0.99 and np.allclose(runs[0.05][ok] - runs[0.0][ok], 1.96 * 0.05,
+                                            atol=1e-4)

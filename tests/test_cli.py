@@ -134,3 +134,21 @@ def test_help_lists_commands():
     assert r.exit_code == 0
     for cmd in ("run", "simulate", "evaluate"):
         assert cmd in r.output
+
+
+@pytest.mark.parametrize("value, needle", [("-0.1", ">= 0"), ("nan", ">= 0"),
+                                           ("abc", "not a number"), ("inf", ">= 0")])
+def test_bad_registration_error(tiny_scene, tmp_path, value, needle):
+    r = _invoke("run", "--source", tiny_scene / "source.laz", "--target",
+                tiny_scene / "target.laz", "--out", tmp_path / "o", "--registration-error",
+                value)
+    assert r.exit_code == 2 and "--registration-error" in r.output and needle in r.output
+    assert "Traceback" not in r.output and not (tmp_path / "o").exists()
+
+
+def test_bad_registration_error_in_a_config_file(tiny_scene, tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("registration_error = -1\n")
+    r = _invoke("run", "--source", tiny_scene / "source.laz", "--target",
+                tiny_scene / "target.laz", "--out", tmp_path / "o", "--config", cfg)
+    _one_line_error(r, cfg, "registration_error")

@@ -58,6 +58,16 @@ def m3c2_displacements(source: np.ndarray, target: np.ndarray, cfg: M3C2Config,
     (vectors, distances)
         (K, 3) vectors (NaN where M3C2 gives no distance) and (K,) signed distances.
     """
+    distances, _, n = m3c2(source, target, cfg, max_displacement, cores, normals)
+    return distances[:, None] * n, distances
+
+
+def m3c2(source: np.ndarray, target: np.ndarray, cfg: M3C2Config, max_displacement: float,
+         cores: np.ndarray | None = None, normals: np.ndarray | None = None
+         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """py4dgeo's M3C2 at core points: (K,) distances, (K,) LoD95 (its level of
+    detection, the registration error added linearly) and (K, 3) normals (see
+    :func:`m3c2_displacements` for the parameters)."""
     import py4dgeo
 
     _quiet_py4dgeo()
@@ -76,8 +86,8 @@ def m3c2_displacements(source: np.ndarray, target: np.ndarray, cfg: M3C2Config,
     m = py4dgeo.M3C2(**kwargs)
     if half < cfg.cyl_radius:        # a short cylinder: py4dgeo's finder would lengthen it
         m.callback_workingset_finder = lambda: _exact_cylinder
-    distances, _ = m.run()
+    distances, uncertainties = m.run()
     n = np.asarray(m.directions(), dtype=np.float64)
     if n.shape[0] == 1 and len(cores) > 1:
         n = np.broadcast_to(n, (len(cores), 3))
-    return distances[:, None] * n, distances
+    return distances, np.asarray(uncertainties["lodetection"], np.float64), n

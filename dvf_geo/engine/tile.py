@@ -20,8 +20,9 @@ from .coarse3d import PointMatches, feature_matches
 from .descriptors import make_descriptor
 from .epoch import TileMatches, prepare_epoch
 from .fine import apply
-from .integrate import integrate_levels, select_locally
+from .integrate import integrate_levels, motion_key, select_locally
 from .levels import VOXEL_FIELDS, estimate_level, no_motions
+from .uncertainty import MotionCovariance, calibrated, cylinder_distance, local_scatter
 from .unexplained import fill_components, unexplained_pass
 
 
@@ -36,6 +37,10 @@ class TileEstimate:
     residual: np.ndarray       # (N,) ICP RMS distance of the patch (m)
     inliers: np.ndarray        # (N,) share of the patch's points fitting the target
     image: np.ndarray          # (N,) uint8, 1: the motion is anchored by image matches
+    covariance: np.ndarray     # (N, 6) xx, xy, xz, yy, yz, zz of the vector (m²; NaN: none)
+    normal: np.ndarray         # (N, 3) unit normal of the source surface, oriented to +z
+    normal_distance: np.ndarray  # (N,) displacement along the normal (m; NaN: out of reach)
+    normal_variance: np.ndarray  # (N,) its variance (m²)
     resolution: float
     stats: dict
 
@@ -146,8 +151,44 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
     disp = apply(vox["R"], vox["t"], pv, s_local) - s_local
     disp[chosen == 0] = np.nan
     patch = np.where(chosen > 0, vox["patch"][pv], -1)
+    with timer.stage("uncertainty"):
+        cov, normal, nd, nvar = _uncertainty(src, tgt, chosen_v, vox, pv, s_local, disp, tree,
+                                             cfg, stats)
     progress("tile done", 1.0)
     stats["estimated_points"] = int((chosen > 0).sum())
     return TileEstimate(disp, chosen.astype(np.uint8), patch, vox["madd"][pv], vox["rmse"][pv],
                         vox["frac"][pv], (vox["anchored"][pv] & (chosen > 0)).astype(np.uint8),
-                        res, stats)
+                        cov, normal, nd, nvar, res, stats)
+
+
+def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
+                 s_local: np.ndarray, disp: np.ndarray, tree: cKDTree, cfg: RunConfig,
+                 stats: dict) -> tuple[np.ndarray, ...]:
+    """Per point: the vector's covariance (N, 6), the normal, the normal distance and its
+    variance (see :mod:`.uncertainty`)."""
+    v = src.ds.size
+    motion = np.where(chosen_v > 0, motion_key(chosen_v, vox["patch"]), -1)
+    mc = MotionCovariance(src.ds.xyz, src.neighbours, motion, vox["R"], vox["t"], tree,
+                          tgt.ds.xyz, tgt.normals, cfg.fine.inlier_factor * v)
+    full = mc.at(pv, s_local, vox["R"][pv], vox["t"][pv])
+    has = np.isfinite(disp).all(axis=1)
+    scatter = np.zeros((len(chosen_v), 3, 3))
+    est_v = np.flatnonzero(chosen_v > 0)
+    scatter[est_v] = local_scatter(src.normals, src.neighbours, est_v)
+    sd = np.where(mc.group >= 0, mc.residual_sd[np.maximum(mc.group, 0)], np.nan)
+    full = calibrated(full, scatter[pv], sd[pv], disp)
+    cov = full[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]]
+    free = np.flatnonzero(chosen_v == 0)
+    cd, cv = cylinder_distance(src.ds.xyz, src.normals, free, cKDTree(src.ds.xyz), tree,
+                               tgt.ds.xyz, tgt.normals, v, cfg.max_displacement)
+    vd, vv = np.full(len(chosen_v), np.nan), np.full(len(chosen_v), np.nan)
+    vd[free], vv[free] = cd, cv
+    normal = src.normals[pv]
+    nd, nvar = vd[pv], vv[pv]
+    nd[has] = np.einsum("ij,ij->i", disp[has], normal[has])
+    nvar[has] = np.einsum("ni,nij,nj->n", normal[has], full[has], normal[has])
+    stats["uncertainty"] = {"motions": int(len(mc.ids)),
+                            "inflation_median": float(np.median(mc.inflation))
+                            if len(mc.ids) else None,
+                            "normal_only_voxels": int(np.isfinite(cd).sum())}
+    return cov, normal, nd, nvar

@@ -8,6 +8,17 @@ Metrics (overall and per region, outliers excluded):
 * ``epe_median``, ``epe_p90``: end-point error |estimate - truth| (m) of the estimates;
 * ``accurate_coverage``: share of source points whose estimate lies within one mean
   scan resolution of the truth (points without an estimate count as not accurate).
+
+With the uncertainty dimensions of contracts.md (the definitions there):
+
+* ``calibration``: share of the vectors whose true error lies in their 95 % region;
+* ``confidently_wrong``: share of all source points with a wrong vector outside it;
+* ``false_alarms``: share of the vectors of points that did not move that are flagged
+  significant; ``detection``: share of the rank-3 vectors of points that moved at least
+  5 resolutions that are flagged;
+* ``normal_coverage``: share of points with a normal distance; ``normal_accurate``: share of
+  points whose normal distance lies within one resolution of the truth's normal component;
+  ``normal_calibration``: share of normal distances whose error is within their LoD95.
 """
 
 from __future__ import annotations
@@ -19,6 +30,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..dimensions import CHI2_95, COVARIANCE_NAMES, DETERMINED_LIMIT, full_covariance
 from ..errors import InputError
 from ..resolution import mean_resolution, spatial_coverage
 from .laz import read_dvf
@@ -26,6 +38,11 @@ from .laz import read_dvf
 OUTLIER = 255
 _COLUMNS = ("n_points", "coverage", "point_coverage", "accurate_coverage", "epe_median",
             "epe_p90")
+_TRUST = ("calibration", "confidently_wrong", "false_alarms", "detection", "normal_coverage",
+          "normal_accurate", "normal_calibration")
+#: The dimensions the trust scores read.
+_TRUST_DIMS = (*COVARIANCE_NAMES, "DVFRank", "DVFSignificant", "DVFNormalX", "DVFNormalY",
+               "DVFNormalZ", "DVFNormalDistance", "DVFNormalLoD95")
 
 
 def _truth(truth_dir: Path):
@@ -52,14 +69,53 @@ def match_points(reference: np.ndarray, query: np.ndarray, tolerance: float) -> 
     return np.where(np.isfinite(dist), idx, -1)
 
 
+def _share(mask: np.ndarray, of: np.ndarray) -> float | None:
+    return float(mask[of].mean()) if of.any() else None
+
+
+def inside_region(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Whether each (N, 3) error lies in its 95 % region (eᵀΣ⁺e ≤ χ²_r over the r
+    determined directions of the (N, 3, 3) covariance)."""
+    lam, V = np.linalg.eigh(cov)
+    det = lam < DETERMINED_LIMIT
+    proj = np.einsum("nij,ni->nj", V, err)
+    m2 = np.where(det, proj ** 2 / np.maximum(lam, 1e-30), 0.0).sum(1)
+    return m2 <= CHI2_95[np.maximum(det.sum(1), 1)]
+
+
+def _trust(est: np.ndarray, truth: np.ndarray, res: float, u: dict[str, np.ndarray]) -> dict:
+    """The trust scores (see the module's docstring) of one set of points."""
+    valid = np.isfinite(est).all(axis=1)
+    cov = full_covariance(np.column_stack([u[k] for k in COVARIANCE_NAMES]))
+    valid &= np.isfinite(cov).all(axis=(1, 2)) & (u["DVFRank"] > 0)
+    err = est - truth
+    wrong = np.linalg.norm(np.where(valid[:, None], err, 0.0), axis=1) > res
+    inside = np.zeros(len(est), bool)
+    inside[valid] = inside_region(err[valid], cov[valid])
+    moved = np.linalg.norm(truth, axis=1)
+    sig = u["DVFSignificant"] > 0
+    n = np.column_stack([u["DVFNormalX"], u["DVFNormalY"], u["DVFNormalZ"]]).astype(float)
+    nd = u["DVFNormalDistance"].astype(float)
+    has_n = np.isfinite(nd) & np.isfinite(n).all(axis=1)
+    nerr = np.abs(nd - np.einsum("ij,ij->i", np.nan_to_num(n), truth))
+    return {"calibration": _share(inside, valid),
+            "confidently_wrong": float(np.mean(valid & wrong & ~inside)),
+            "false_alarms": _share(sig, valid & (moved == 0)),
+            "detection": _share(sig, valid & (u["DVFRank"] == 3) & (moved >= 5 * res)),
+            "normal_coverage": float(has_n.mean()),
+            "normal_accurate": float(np.mean(has_n & (nerr <= res))),
+            "normal_calibration": _share(nerr <= u["DVFNormalLoD95"], has_n)}
+
+
 def _scores(xyz: np.ndarray, est: np.ndarray, truth: np.ndarray, res: float,
-            origin: np.ndarray) -> dict:
+            origin: np.ndarray, unc: dict[str, np.ndarray] | None = None) -> dict:
     n = len(xyz)
     if n == 0:
         return {"n_points": 0, **{k: None for k in _COLUMNS[1:]}}
     valid = np.isfinite(est).all(axis=1)
     err = np.linalg.norm(est[valid] - truth[valid], axis=1)
-    return {
+    trust = _trust(est, truth, res, unc) if unc is not None else {}
+    return trust | {
         "n_points": int(n),
         "coverage": spatial_coverage(xyz, valid, res, origin),
         "point_coverage": float(valid.mean()),
@@ -90,34 +146,52 @@ def evaluate(dvf: str | os.PathLike, truth_dir: str | os.PathLike) -> dict:
     tol = float(max(np.max(cloud.scale), np.max(tcloud.scale)))
     idx = match_points(cloud.xyz, tcloud.xyz, tol)
     est = np.full_like(tdisp, np.nan)
-    est[idx >= 0] = est_raw[idx[idx >= 0]]
+    hit = idx >= 0
+    est[hit] = est_raw[idx[hit]]
     keep = region != OUTLIER
+    unc = None
+    if all(k in cloud.dims for k in _TRUST_DIMS):
+        unc = {}
+        for k in _TRUST_DIMS:
+            a = np.full(len(idx), np.nan if cloud.dims[k].dtype.kind == "f" else 0,
+                        cloud.dims[k].dtype)
+            a[hit] = cloud.dims[k][idx[hit]]
+            unc[k] = a[keep]
     xyz, est, tdisp, region = tcloud.xyz[keep], est[keep], tdisp[keep], region[keep]
     res = mean_resolution(xyz)
     origin = xyz.min(axis=0)
     report = {"dvf": str(dvf), "truth": str(truth_dir), "resolution": res,
               "matched_points": int(np.sum(idx[keep] >= 0)),
               "dvf_points": int(len(cloud)), "source_points": int(keep.sum()),
-              "overall": _scores(xyz, est, tdisp, res, origin), "regions": {}}
+              "overall": _scores(xyz, est, tdisp, res, origin, unc), "regions": {}}
     for code in sorted(set(np.unique(region)) | {c for c in names if c != OUTLIER}):
         sel = region == code
         if sel.any():
             report["regions"][names.get(int(code), str(code))] = _scores(
-                xyz[sel], est[sel], tdisp[sel], res, origin)
+                xyz[sel], est[sel], tdisp[sel], res, origin,
+                None if unc is None else {k: v[sel] for k, v in unc.items()})
     return report
 
 
-def format_table(report: dict) -> str:
-    """Render a report of :func:`evaluate` as a fixed-width text table."""
-    head = f"{'region':<15}" + "".join(f"{c:>18}" for c in _COLUMNS)
-    rows = [f"dvf: {report['dvf']}  (mean scan resolution {report['resolution']:.4f} m, "
-            f"{report['matched_points']}/{report['source_points']} source points matched)",
-            head, "-" * len(head)]
+def _table(report: dict, columns: tuple[str, ...], width: int) -> list[str]:
+    head = f"{'region':<15}" + "".join(f"{c:>{width}}" for c in columns)
+    rows = [head, "-" * len(head)]
     for name, s in [("overall", report["overall"]), *report["regions"].items()]:
         cells = []
-        for c in _COLUMNS:
-            v = s[c]
-            cells.append(f"{'-':>18}" if v is None else f"{v:>18d}" if c == "n_points"
-                         else f"{v:>18.4f}")
+        for c in columns:
+            v = s.get(c)
+            cells.append(f"{'-':>{width}}" if v is None else f"{v:>{width}d}"
+                         if c == "n_points" else f"{v:>{width}.4f}")
         rows.append(f"{name:<15}" + "".join(cells))
+    return rows
+
+
+def format_table(report: dict) -> str:
+    """Render a report of :func:`evaluate` as fixed-width text tables (the trust scores
+    in a second one, where the field has them)."""
+    rows = [f"dvf: {report['dvf']}  (mean scan resolution {report['resolution']:.4f} m, "
+            f"{report['matched_points']}/{report['source_points']} source points matched)",
+            *_table(report, _COLUMNS, 18)]
+    if "calibration" in report["overall"]:
+        rows += ["", *_table(report, _TRUST, 19)]
     return "\n".join(rows)

@@ -13,7 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..dimensions import DVF_DESCRIPTIONS, dvf_dimensions
+from ..dimensions import (DVF_DESCRIPTIONS, UNCERTAINTY_DESCRIPTIONS, UNCERTAINTY_TYPES,
+                          dvf_dimensions, largest_sigma,
+                          uncertainty_dimensions)
 from ..io.las import LasStreamWriter
 from ..products.gis import DEFAULT_ARROWS, FieldLayers
 from ..resolution import mean_resolution, voxel_keys
@@ -29,7 +31,9 @@ EXTRA_DESCRIPTIONS = {"DVFPatch": "patch id at the chosen level", "DVFMADD": "MA
                       "DVFTile": "tile index"}
 #: displacements.gpkg's names of the extra dimensions.
 GPKG_COLUMNS = {"DVFPatch": "patch", "DVFMADD": "madd", "DVFResidual": "residual",
-                "DVFInliers": "inliers", "DVFImage": "image_anchored", "DVFTile": "tile"}
+                "DVFInliers": "inliers", "DVFImage": "image_anchored", "DVFTile": "tile",
+                "DVFLoD95": "lod95", "DVFSignificant": "significant",
+                "DVFNormalDistance": "normal_distance", "DVFNormalLoD95": "normal_lod95"}
 _SOURCE_FIELDS = {"DVFPatch": "patch", "DVFMADD": "madd", "DVFResidual": "residual",
                   "DVFInliers": "inliers", "DVFImage": "image"}
 
@@ -37,7 +41,10 @@ _SOURCE_FIELDS = {"DVFPatch": "patch", "DVFMADD": "madd", "DVFResidual": "residu
 def _empty(n: int) -> dict[str, np.ndarray]:
     return {"displacement": np.full((n, 3), np.nan), "level": np.zeros(n, np.uint8),
             "patch": np.full(n, -1), "madd": np.full(n, np.nan), "residual": np.full(n, np.nan),
-            "inliers": np.full(n, np.nan), "image": np.zeros(n, np.uint8)}
+            "inliers": np.full(n, np.nan), "image": np.zeros(n, np.uint8),
+            "covariance": np.full((n, 6), np.nan), "normal": np.full((n, 3), np.nan),
+            "normal_distance": np.full(n, np.nan), "normal_variance": np.full(n, np.nan)}
+
 
 
 def coverage_resolution(records: dict[int, dict]) -> float | None:
@@ -69,7 +76,8 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
     -------
     dict
         ``source_points``, ``estimated_points``, ``per_level``, ``mean_resolution_m``,
-        ``coverage`` and ``gpkg`` (see :meth:`FieldLayers.write`).
+        ``coverage``, ``normal_points``, ``normal_coverage`` and ``gpkg`` (see
+        :meth:`FieldLayers.write`).
     """
     progress = progress or (lambda s, f: None)
     estimated = sum(r.get("estimated", 0) for r in records.values()) or 1
@@ -77,7 +85,8 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
     origin = tasks[0].source.lo
     layers = FieldLayers(tasks[0].source.crs)
     n_points, per_level = 0, np.zeros(4, np.int64)
-    keys_all, keys_valid = [], []
+    keys_all, keys_valid, keys_normal = [], [], []
+    n_normal = 0
     writer = None
     with ExitStack() as stack:             # the LAZ is renamed into place only if all went well
         for k, task in enumerate(tasks):
@@ -90,19 +99,24 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
                 if records[task.tile.index].get("status") == "done" else None
             data = data or _empty(len(cloud))
             dims = dvf_dimensions(data["displacement"], data["level"])
+            vectors = np.column_stack([dims[f"Displacement{c}"] for c in "XYZ"])
+            unc = uncertainty_dimensions(vectors, data["covariance"], data["normal"],
+                                         data["normal_distance"], data["normal_variance"],
+                                         task.cfg.registration_error)
             extra = {name: data[f].astype(EXTRA_DIMS[name])
                      for name, f in _SOURCE_FIELDS.items()}
             extra["DVFTile"] = np.full(len(cloud), task.tile.index, np.int32)
             if writer is None:
-                types = {k2: v.dtype for k2, v in dims.items()} | EXTRA_DIMS
+                types = {k2: v.dtype for k2, v in dims.items()} | UNCERTAINTY_TYPES | EXTRA_DIMS
                 writer = stack.enter_context(LasStreamWriter(
                     out / "displacements.laz", cloud.subset(slice(0, 0)), types,
-                    {**DVF_DESCRIPTIONS, **EXTRA_DESCRIPTIONS}))
-            writer.write(cloud, dims | extra)
+                    {**DVF_DESCRIPTIONS, **UNCERTAINTY_DESCRIPTIONS, **EXTRA_DESCRIPTIONS}))
+            writer.write(cloud, dims | unc | extra)
             level = dims["DVFLevel"]
             est = int((level > 0).sum())
-            layers.add(cloud.xyz, data["displacement"], level,
-                       {GPKG_COLUMNS[n]: v for n, v in extra.items()},
+            columns = {GPKG_COLUMNS[n]: v for n, v in (extra | unc).items() if n in GPKG_COLUMNS}
+            columns["sigma_max"] = largest_sigma(unc)
+            layers.add(cloud.xyz, data["displacement"], level, columns,
                        max(1, int(np.ceil(max_points * est / estimated))),
                        arrows=max(1, int(np.ceil(DEFAULT_ARROWS * est / estimated))))
             n_points += len(cloud)
@@ -111,6 +125,8 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
                 keys = voxel_keys(cloud.xyz, res, origin)
                 keys_all.append(np.unique(keys))
                 keys_valid.append(np.unique(keys[level > 0]))
+                keys_normal.append(np.unique(keys[np.isfinite(unc["DVFNormalDistance"])]))
+            n_normal += int(np.isfinite(unc["DVFNormalDistance"]).sum())
     progress("merge: GeoPackage", 0.99)
     gpkg = layers.write(out / "displacements.gpkg")
     union = lambda parts: len(np.unique(np.concatenate(parts))) if parts else 0  # noqa: E731
@@ -118,4 +134,6 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
             "per_level": {str(k): int(per_level[k]) for k in (1, 2, 3)},
             "mean_resolution_m": res,
             "coverage": union(keys_valid) / max(union(keys_all), 1),
+            "normal_points": n_normal,
+            "normal_coverage": union(keys_normal) / max(union(keys_all), 1),
             "gpkg": gpkg}

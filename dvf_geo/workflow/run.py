@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import time
@@ -10,8 +11,9 @@ import numpy as np
 
 from .. import __version__
 from ..atomic import prepare_out_dir, write_json
-from ..baselines import c2c_displacements, m3c2_displacements, piecewise_icp_displacements
+from ..baselines import c2c_displacements, m3c2, piecewise_icp_displacements
 from ..config import RunConfig
+from ..dimensions import FREE_VARIANCE, UNCERTAINTY_DESCRIPTIONS, uncertainty_dimensions
 from ..engine import Imagery
 from ..errors import InputError
 from ..products.gis import write_gpkg
@@ -73,14 +75,34 @@ def _imagery(images: dict, cfg: RunConfig, samples: dict, log) -> tuple[Imagery 
     return Imagery(sets["source"], sets["target"], matcher), mode, record
 
 
-def _baseline(method: str, src: np.ndarray, tgt: np.ndarray, cfg: RunConfig) -> np.ndarray:
+def _baseline(method: str, src: np.ndarray, tgt: np.ndarray, cfg: RunConfig
+              ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """A baseline's vectors and its uncertainty dimensions (contracts.md).
+
+    m3c2 gives a rank-1 vector: its distance along the normal with py4dgeo's LoD95 (the
+    registration error in it); c2c and piecewise-icp give no uncertainty (NaN, rank 0).
+    """
+    n = len(src)
+    cov6, normal = np.full((n, 6), np.nan), np.full((n, 3), np.nan)
+    nd, nvar = np.full(n, np.nan), np.full(n, np.nan)
     if method == "c2c":
-        return c2c_displacements(src, tgt, cfg.max_displacement)
-    if method == "m3c2":
-        return m3c2_displacements(src, tgt, cfg.m3c2, cfg.max_displacement)[0]
-    if method == "piecewise-icp":
-        return piecewise_icp_displacements(src, tgt, cfg.piecewise_icp)
-    raise ValueError(f"unknown method {method!r}")
+        d = c2c_displacements(src, tgt, cfg.max_displacement)
+    elif method == "piecewise-icp":
+        d = piecewise_icp_displacements(src, tgt, cfg.piecewise_icp)
+    elif method == "m3c2":
+        mc = cfg.m3c2 if cfg.registration_error == 0 else \
+            dataclasses.replace(cfg.m3c2, reg_error=cfg.registration_error)
+        nd, lod, normal = m3c2(src, tgt, mc, cfg.max_displacement)
+        normal = np.array(normal)
+        d = nd[:, None] * normal
+        nvar = (lod / 1.96) ** 2
+        cov = FREE_VARIANCE * (np.eye(3) - np.einsum("ni,nj->nij", normal, normal)) \
+            + nvar[:, None, None] * np.einsum("ni,nj->nij", normal, normal)
+        cov6 = cov[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]]
+    else:
+        raise ValueError(f"unknown method {method!r}")
+    reg = cfg.registration_error if method != "m3c2" else 0.0    # already in M3C2's LoD
+    return d, uncertainty_dimensions(d, cov6, normal, nd, nvar, reg)
 
 
 def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.PathLike,
@@ -187,10 +209,12 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
         "execution": execution,
         "counts": {"source_points": counts["source_points"], "target_points": tgt.count,
                    "estimated_points": counts["estimated_points"],
+                   "normal_points": counts["normal_points"],
                    "per_level": counts["per_level"],
                    "tiles": len(tasks), "tiles_failed": execution["failed"]},
         "mean_resolution_m": counts["mean_resolution_m"],
         "coverage": counts["coverage"],
+        "normal_coverage": counts["normal_coverage"],
         "tiles": tiles,
         "gpkg": _gpkg_record(gpkg),
     }
@@ -222,11 +246,11 @@ def _run_baseline(source, target, out, cfg: RunConfig, method: str, overwrite: b
     out = prepare_out_dir(out, PRODUCTS, overwrite)
     progress(method, 0.2)
     with timer.stage(method):
-        d = _baseline(method, src.xyz, tgt.xyz, cfg)
+        d, unc = _baseline(method, src.xyz, tgt.xyz, cfg)
     level = np.where(np.isfinite(d).all(axis=1), 1, 0).astype(np.uint8)
     progress("write", 0.92)
     with timer.stage("write"):
-        write_dvf(out / "displacements.laz", src, d, level)
+        write_dvf(out / "displacements.laz", src, d, level, unc, UNCERTAINTY_DESCRIPTIONS)
         gpkg = write_gpkg(out / "displacements.gpkg", src, d, level, None, GPKG_MAX_POINTS)
     res = mean_resolution(src.xyz, 200_000)
     valid = level > 0
@@ -234,9 +258,11 @@ def _run_baseline(source, target, out, cfg: RunConfig, method: str, overwrite: b
         **_header(source, target, cfg, method, None, {}, timer),
         "counts": {"source_points": len(src), "target_points": len(tgt),
                    "estimated_points": int(valid.sum()),
+                   "normal_points": int(np.isfinite(unc["DVFNormalDistance"]).sum()),
                    "per_level": {str(k): int((level == k).sum()) for k in (1, 2, 3)}},
         "mean_resolution_m": res,
         "coverage": spatial_coverage(src.xyz, valid, res),
+        "normal_coverage": spatial_coverage(src.xyz, np.isfinite(unc["DVFNormalDistance"]), res),
         "tiles": [],
         "gpkg": _gpkg_record(gpkg),
     }

@@ -28,7 +28,8 @@ from ..timing import Timer
 from .tiling import CountGrid, Tile, plan_from_counts
 
 #: The per-point results of a tile.
-FIELDS = ("displacement", "level", "patch", "madd", "residual", "inliers", "image")
+FIELDS = ("displacement", "level", "patch", "madd", "residual", "inliers", "image",
+          "covariance", "normal", "normal_distance", "normal_variance")
 MIN_TILE_POINTS = 50
 
 
@@ -167,7 +168,10 @@ def stored_record(task: TileTask) -> dict | None:
         return None
     try:
         with np.load(task.result) as data:
-            return {**json.loads(str(data["record"])), "resumed": True}
+            rec = json.loads(str(data["record"]))
+            if rec.get("status") == "done" and not set(FIELDS) <= set(data.files):
+                raise KeyError("a result of an older version")
+            return {**rec, "resumed": True}
     except (OSError, ValueError, KeyError):      # unreadable: compute it again
         task.result.unlink(missing_ok=True)
         return None
@@ -182,7 +186,7 @@ def load_result(task: TileTask, core_xyz: np.ndarray) -> dict[str, np.ndarray] |
     if not task.result.exists():
         return None
     with np.load(task.result) as data:
-        if "level" not in data.files:
+        if not set(FIELDS) <= set(data.files):
             return None
         if str(data["checksum"]) != _checksum(core_xyz):
             raise RuntimeError(f"{task.result}: the stored result does not belong to the "

@@ -27,7 +27,26 @@ def test_3d_run_estimates_the_field(tiny_scene, tmp_path):
     assert report["regions"]["slide"]["accurate_coverage"] > 0.4
     rj = json.loads((tmp_path / "a" / "run.json").read_text())
     assert rj["config"]["max_displacement"] == 10.0 and rj["tiles"][0]["status"] == "done"
-    assert "level1" in rj["timings_s"]
+    assert "level1" in rj["timings_s"] and "uncertainty" in rj["timings_s"]
+    # every vector has a covariance, a rank and a significance; the others have none
+    cov = np.column_stack([cloud.dims[f"DVFCov{a}"] for a in ("XX", "XY", "XZ", "YY", "YZ",
+                                                               "ZZ")])
+    rank, sig = cloud.dims["DVFRank"], cloud.dims["DVFSignificant"]
+    assert np.isfinite(cov[level > 0]).all() and np.isnan(cov[level == 0]).all()
+    assert (rank[level == 0] == 0).all() and (sig[level == 0] == 0).all()
+    assert np.mean(rank[level > 0] == 3) > 0.5 and set(np.unique(rank)) <= {0, 1, 2, 3}
+    assert (cov[:, 0] > 0).all() if (level > 0).all() else (cov[level > 0, 0] > 0).all()
+    # a normal distance nearly everywhere, the vector's normal component where it has one
+    nd = cloud.dims["DVFNormalDistance"].astype(float)
+    n = np.column_stack([cloud.dims[f"DVFNormal{a}"] for a in "XYZ"]).astype(float)
+    assert np.mean(np.isfinite(nd)) > 0.99 and (n[:, 2] >= 0).all()
+    v = level > 0
+    assert np.allclose(nd[v], np.einsum("ij,ij->i", d[v], n[v]), atol=1e-4)
+    assert (cloud.dims["DVFNormalLoD95"][np.isfinite(nd)] > 0).all()
+    assert rj["normal_coverage"] >= rj["coverage"]
+    trust = report["overall"]
+    assert trust["calibration"] > 0.8 and trust["normal_calibration"] > 0.8
+    assert trust["false_alarms"] < 0.2 and trust["detection"] > 0.8
 
 
 def test_tiled_run_matches_and_resumes(tiny_scene, tmp_path):

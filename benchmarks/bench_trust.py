@@ -1,0 +1,139 @@
+"""Benchmark the uncertainty and significance outputs (issue 19) against py4dgeo's M3C2.
+
+Scenes: simulated presets and seeds (held out from the uncertainty model's constants, which
+were chosen on small-3 and small-7), and the lone-star real scan split into two samplings
+with a 4 m disc shifted by (0.30, -0.20, 0.05) m (real geometry, known truth). Each scene is
+run with ``dvf`` (3d mode, optionally fusion) and with ``m3c2`` at the parameters a user would
+pick for its spacing: normal radius 10 and cylinder radius 5 mean scan resolutions (1 m and
+0.5 m at decimetre spacing), half-length the maximum displacement. Prints Markdown tables of
+the trust scores of :mod:`dvf_geo.products.evaluate`, overall and per region, and the time of
+the uncertainty stage.
+
+Usage::
+
+    python benchmarks/bench_trust.py --presets small --seeds 101 202 [--lone-star] \
+        [--fusion] [--out bench_trust]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from dvf_geo.config import RunConfig, load_config
+from dvf_geo.dimensions import dvf_dimensions
+from dvf_geo.io import PointCloud, read_points, write_points
+from dvf_geo.products.evaluate import evaluate
+from dvf_geo.resolution import mean_resolution
+from dvf_geo.simulate import simulate
+from dvf_geo.workflow.run import run
+
+COLUMNS = ("point_coverage", "accurate_coverage", "calibration", "confidently_wrong",
+           "false_alarms", "detection", "normal_coverage", "normal_accurate",
+           "normal_calibration")
+LONE_STAR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "lone-star" \
+    / "lone-star.laz"
+
+
+def lone_star_scene(out: Path) -> Path:
+    """The lone-star split as a scene folder that ``evaluate`` reads (truth.laz, scene.json)."""
+    scan = read_points(LONE_STAR)
+    lo = scan.xyz.min(axis=0)
+    keep = np.all((scan.xyz[:, :2] >= lo[:2] + 5) & (scan.xyz[:, :2] < lo[:2] + 25), axis=1)
+    part = scan.subset(np.flatnonzero(keep))
+    half = np.random.default_rng(0).random(len(part)) < 0.5
+    src, tgt = part.subset(np.flatnonzero(half)), part.subset(np.flatnonzero(~half))
+    centre = np.median(src.xyz, axis=0)
+    shift = np.array([0.30, -0.20, 0.05])
+    moving_t = np.linalg.norm(tgt.xyz[:, :2] - centre[:2], axis=1) < 4.0
+    tgt.xyz[moving_t] += shift
+    out.mkdir(parents=True, exist_ok=True)
+    write_points(out / "source.laz", src)
+    write_points(out / "target.laz", tgt)
+    moving = np.linalg.norm(src.xyz[:, :2] - centre[:2], axis=1) < 4.0
+    truth = np.where(moving[:, None], shift, 0.0)
+    dims = dvf_dimensions(truth, np.ones(len(src), np.uint8))
+    dims["Region"] = moving.astype(np.uint8)
+    write_points(out / "truth.laz", PointCloud(src.xyz, crs=src.crs), dims)
+    (out / "scene.json").write_text(json.dumps({"regions": {"0": "stable", "1": "moved disc"}}))
+    return out
+
+
+def m3c2_config(scene: Path, max_displacement: float) -> RunConfig:
+    """M3C2 as a user would set it for the scene's spacing."""
+    res = mean_resolution(read_points(scene / "source.laz").xyz)
+    cfg = RunConfig(max_displacement=max_displacement)
+    cfg.m3c2.normal_radius, cfg.m3c2.cyl_radius = 10 * res, 5 * res
+    return cfg
+
+
+def table(title: str, rows: dict[str, dict]) -> str:
+    lines = [f"#### {title}", "", "| run | region | " + " | ".join(COLUMNS) + " |",
+             "|---|---|" + "---|" * len(COLUMNS)]
+    for name, report in rows.items():
+        for region, s in [("overall", report["overall"]), *report["regions"].items()]:
+            cells = ["-" if s.get(c) is None else f"{s[c]:.3f}" for c in COLUMNS]
+            lines.append(f"| {name} | {region} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def bench(scene: Path, out: Path, fusion: bool, max_displacement: float) -> dict[str, dict]:
+    rows, info = {}, {}
+    cfg = load_config(None, max_displacement=max_displacement, mode="3d")
+    info["dvf 3d"] = run(scene / "source.laz", scene / "target.laz", out / "dvf3d", cfg,
+                         overwrite=True, log=lambda m: None)
+    if fusion:
+        images = {f"{e}_{k}": scene / ("images" if k == "images" else "cameras") / e
+                  for e in ("source", "target") for k in ("images", "cameras")}
+        info["dvf fusion"] = run(scene / "source.laz", scene / "target.laz", out / "fusion",
+                                 load_config(None, max_displacement=max_displacement),
+                                 overwrite=True, log=lambda m: None, **images)
+    mcfg = m3c2_config(scene, max_displacement)
+    info["m3c2"] = run(scene / "source.laz", scene / "target.laz", out / "m3c2", mcfg,
+                       method="m3c2", overwrite=True, log=lambda m: None)
+    folders = {"dvf 3d": "dvf3d", "dvf fusion": "fusion", "m3c2": "m3c2"}
+    for name, i in info.items():
+        rows[name] = evaluate(out / folders[name] / "displacements.laz", scene)
+        t = i["timings_s"]
+        rows[name]["time"] = {"total_s": t["total"], "uncertainty_s": t.get("uncertainty"),
+                              "m3c2_radii": (mcfg.m3c2.normal_radius, mcfg.m3c2.cyl_radius)
+                              if name == "m3c2" else None}
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--presets", nargs="*", default=["small"])
+    ap.add_argument("--seeds", nargs="*", type=int, default=[101, 202])
+    ap.add_argument("--lone-star", action="store_true")
+    ap.add_argument("--fusion", action="store_true")
+    ap.add_argument("--out", type=Path, default=Path("bench_trust"))
+    a = ap.parse_args()
+    scenes = []
+    for preset in a.presets:
+        for seed in a.seeds:
+            scene = a.out / f"{preset}-{seed}" / "scene"
+            if not (scene / "truth.laz").exists():
+                simulate(scene, preset, seed, overwrite=True, images=a.fusion)
+            scenes.append((f"{preset}-{seed}", scene, a.fusion, 10.0))
+    if a.lone_star:
+        scenes.append(("lone-star split", lone_star_scene(a.out / "lone-star" / "scene"),
+                       False, 2.0))
+    for name, scene, fusion, maxd in scenes:
+        rows = bench(scene, a.out / name, fusion, maxd)
+        print(table(name, rows))
+        print()
+        for run_name, r in rows.items():
+            t = r["time"]
+            print(f"- {run_name}: total {t['total_s']:.1f} s, uncertainty stage "
+                  f"{t['uncertainty_s'] or 0:.1f} s"
+                  + (f"; M3C2 normal radius {t['m3c2_radii'][0]:.2f} m, cylinder radius "
+                     f"{t['m3c2_radii'][1]:.2f} m" if t["m3c2_radii"] else ""))
+        print(flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,245 @@
+"""How sure every answer is: the covariance of each vector and a normal distance everywhere.
+
+A vector's covariance comes from the fit of its motion (a level's patch, a component, an
+object: every voxel that holds one motion), the same way for all of them. Each voxel of
+the motion, moved, meets the target's tangent plane with a residual r; a small change
+(ω, τ) of the motion about the voxels' centroid changes r by (a × n)·ω + n·τ (a: the
+voxel's offset from the centroid, n: the target normal). The information of the residuals
+about the six parameters, H = Σ JᵀJ, scaled by the fit's residual variance and by the
+correlation of neighbouring residuals (they are not independent measurements), gives the
+parameters' covariance; at a point p with offset a_p it is G Σθ Gᵀ with G = [-[a_p]×, I].
+Directions that the residuals do not fix (a plane's in-plane shift and turn, a ridge's
+axis) carry :data:`FREE_VARIANCE`. ``docs/uncertainty.md`` states the model and what it
+assumes.
+
+Every source voxel whose target surface is within reach also gets a distance along its
+own normal: the vector's normal component where it has a vector, else an M3C2-like
+distance between the mean positions of both epochs' voxels in a short cylinder about the
+normal, centred on the target surface nearest along it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..dimensions import FREE_VARIANCE
+
+#: Relative size of an information eigenvalue below which its direction counts as free.
+_FREE_RATIO = 1e-7
+#: What the fit's covariance leaves out, learned on simulated truth (development seeds
+#: only; docs/uncertainty.md): a factor on its standard deviations, a floor as a share of
+#: the fit's residual standard deviation, and an error proportional to the displacement
+#: (a rigid motion only approximates a deforming surface).
+INFLATION, RESIDUAL_FLOOR, RELATIVE_ERROR = 1.25, 0.25, 0.03
+#: A direction counts as determined at a voxel only where the normals around it vary
+#: along it by at least this much (mean of (n·u)² over the voxel and its neighbours): a
+#: flat neighbourhood verifies no in-plane motion, whatever the rest of its patch says.
+LOCAL_MIN_SCATTER = 0.002
+#: Cylinder of the M3C2-like normal distance, in voxels: radius and half-length.
+CYLINDER_RADIUS, CYLINDER_HALF_LENGTH = 2.5, 5.0
+_CYLINDER_VOXELS = 48          # nearest voxels searched for each cylinder
+_MIN_CYLINDER_VOXELS = 2
+
+
+def _cross_matrix(a: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) matrices [a]× with [a]× b = a × b."""
+    z = np.zeros(len(a))
+    return np.stack([np.stack([z, -a[:, 2], a[:, 1]], -1),
+                     np.stack([a[:, 2], z, -a[:, 0]], -1),
+                     np.stack([-a[:, 1], a[:, 0], z], -1)], 1)
+
+
+def _group_sums(group: np.ndarray, rows: np.ndarray, n: int) -> np.ndarray:
+    """(n, 6, 6) sums of the outer products of ``rows`` (Q, 6) per group."""
+    H = np.empty((n, 6, 6))
+    for i in range(6):
+        for j in range(i, 6):
+            H[:, i, j] = H[:, j, i] = np.bincount(group, rows[:, i] * rows[:, j], minlength=n)
+    return H
+
+
+class MotionCovariance:
+    """The covariance of the six motion parameters of every distinct motion of a tile.
+
+    Parameters
+    ----------
+    xyz
+        (V, 3) source voxels (local frame); ``neighbours`` (V, k) their nearest voxels.
+    motion
+        (V,) id of each voxel's motion (-1: none); ``R``, ``t`` (V, 3, 3), (V, 3) the motion.
+    tree, tgt, tgt_normals
+        The target voxels' KD-tree, positions and unit normals.
+    inlier_distance
+        Beyond it a moved voxel meets no target surface and does not count.
+
+    A motion with too few residuals to estimate its own variance (12 or fewer) takes the
+    median variance of the tile's other motions: the scan's noise, as the fits see it.
+    """
+
+    def __init__(self, xyz: np.ndarray, neighbours: np.ndarray, motion: np.ndarray,
+                 R: np.ndarray, t: np.ndarray, tree: cKDTree, tgt: np.ndarray,
+                 tgt_normals: np.ndarray, inlier_distance: float) -> None:
+        vox = np.flatnonzero(motion >= 0)
+        self.ids, g = np.unique(motion[vox], return_inverse=True)
+        n = len(self.ids)
+        self.group = np.full(len(xyz), -1, np.int64)
+        self.group[vox] = g
+        y = np.einsum("nij,nj->ni", R[vox], xyz[vox]) + t[vox]
+        cnt = np.maximum(np.bincount(g, minlength=n), 1)
+        self.centre = np.column_stack([np.bincount(g, y[:, k], minlength=n) for k in range(3)]) \
+            / cnt[:, None]
+        a = y - self.centre[g]
+        self.scale = np.maximum(np.sqrt(np.bincount(g, np.sum(a * a, 1), minlength=n) / cnt),
+                                1e-3)        # rotations in metres at the motion's extent
+        d, j = tree.query(y, k=1, distance_upper_bound=inlier_distance, workers=-1)
+        ok = np.isfinite(d)
+        jj = np.where(ok, j, 0)
+        nq = tgt_normals[jj]
+        r = np.where(ok, np.einsum("ij,ij->i", y - tgt[jj], nq), 0.0)
+        rows = np.hstack([np.cross(a, nq) / self.scale[g][:, None], nq]) * ok[:, None]
+        H = _group_sums(g, rows, n)
+        m = np.bincount(g, ok, minlength=n)
+        ss = np.bincount(g, r * r, minlength=n)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            var = ss / (m - 6)
+        fitted = (m > 12) & np.isfinite(var) & (var > 0)
+        noise2 = float(np.median(var[fitted])) if fitted.any() else (0.1 * inlier_distance) ** 2
+        var = np.where(fitted, var, noise2)
+        self.residual_sd = np.sqrt(var)
+        self.inflation = self._correlation(vox, r, ok, neighbours, var)
+        self.theta = self._invert(H, var * self.inflation)
+        self.fitted_voxels = m
+
+    def _correlation(self, vox: np.ndarray, r: np.ndarray, ok: np.ndarray,
+                     neighbours: np.ndarray, var: np.ndarray) -> np.ndarray:
+        """Per motion, 1 + the summed correlation of a residual with its neighbours'.
+
+        The variance of a least-squares fit to residuals correlated over a window grows
+        by about that factor over the fit to independent ones (effective number of
+        points: N over the factor)."""
+        n, V = len(self.ids), len(self.group)
+        if neighbours.shape[1] == 0 or len(vox) == 0:
+            return np.ones(n)
+        r_all, ok_all = np.zeros(V + 1), np.zeros(V + 1, bool)
+        r_all[vox], ok_all[vox] = r, ok
+        g_all = np.r_[self.group, -1]
+        nb = np.where((neighbours[vox] >= 0) & (neighbours[vox] < V), neighbours[vox], V)
+        g = self.group[vox]
+        same = ok[:, None] & ok_all[nb] & (g_all[nb] == g[:, None])
+        prod = np.where(same, r[:, None] * r_all[nb], 0.0)
+        pairs = np.bincount(g, same.sum(1), minlength=n)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rho = np.bincount(g, prod.sum(1), minlength=n) / (pairs * var)
+        rho = np.clip(np.nan_to_num(rho), 0.0, 1.0)
+        return 1.0 + neighbours.shape[1] * rho
+
+    @staticmethod
+    def _invert(H: np.ndarray, scale: np.ndarray) -> np.ndarray:
+        """``scale`` H⁻¹, with :data:`FREE_VARIANCE` along the directions H leaves free."""
+        lam, V = np.linalg.eigh(H)
+        top = np.maximum(lam[:, -1:], 1e-300)
+        with np.errstate(divide="ignore"):
+            v = np.where(lam > _FREE_RATIO * top, scale[:, None] / lam, FREE_VARIANCE)
+        v = np.minimum(v, FREE_VARIANCE)
+        return np.einsum("nik,nk,njk->nij", V, v, V)
+
+    def at(self, voxel: np.ndarray, points: np.ndarray, R: np.ndarray,
+           t: np.ndarray) -> np.ndarray:
+        """(P, 3, 3) covariance of the displacement of ``points`` of the given voxels.
+
+        ``R``, ``t``: the motion of each point's voxel; NaN where a voxel has no motion.
+        """
+        g = self.group[voxel]
+        out = np.full((len(points), 3, 3), np.nan)
+        sel = np.flatnonzero(g >= 0)
+        gs = g[sel]
+        a = np.einsum("nij,nj->ni", R[sel], points[sel]) + t[sel] - self.centre[gs]
+        G = np.concatenate([-_cross_matrix(a) / self.scale[gs][:, None, None],
+                            np.broadcast_to(np.eye(3), (len(sel), 3, 3))], axis=2)
+        out[sel] = np.einsum("nij,njk,nlk->nil", G, self.theta[gs], G)
+        return out
+
+
+def local_scatter(normals: np.ndarray, neighbours: np.ndarray,
+                  voxels: np.ndarray) -> np.ndarray:
+    """(P, 3, 3) mean n nᵀ of the normals of each voxel in ``voxels`` and its neighbours."""
+    ids = np.column_stack([voxels, neighbours[voxels]]) if neighbours.shape[1] else voxels[:, None]
+    ids = np.where(ids < len(normals), ids, voxels[:, None])
+    nb = normals[ids]
+    return np.einsum("pki,pkj->pij", nb, nb) / ids.shape[1]
+
+
+def calibrated(cov: np.ndarray, scatter: np.ndarray, residual_sd: np.ndarray,
+               displacement: np.ndarray) -> np.ndarray:
+    """The fit's (P, 3, 3) covariances with what it leaves out added (see
+    :data:`INFLATION`), and :data:`FREE_VARIANCE` along the directions that the
+    neighbourhood's ``scatter`` (:func:`local_scatter`) leaves free."""
+    out = np.full_like(cov, np.nan)
+    ok = np.isfinite(cov).all(axis=(1, 2)) & np.isfinite(displacement).all(axis=1)
+    lam, V = np.linalg.eigh(cov[ok])
+    q = np.einsum("nia,nij,nja->na", V, scatter[ok], V)
+    extra = (RESIDUAL_FLOOR * residual_sd[ok]) ** 2 \
+        + (RELATIVE_ERROR * np.linalg.norm(displacement[ok], axis=1)) ** 2
+    lam = np.where((lam < FREE_VARIANCE) & (q >= LOCAL_MIN_SCATTER),
+                   INFLATION ** 2 * lam + extra[:, None], FREE_VARIANCE)
+    out[ok] = np.einsum("nik,nk,njk->nij", V, np.minimum(lam, FREE_VARIANCE), V)
+    return out
+
+
+def cylinder_distance(xyz: np.ndarray, normals: np.ndarray, which: np.ndarray,
+                      src_tree: cKDTree, tree: cKDTree, tgt: np.ndarray,
+                      tgt_normals: np.ndarray, voxel: float, reach: float,
+                      widen: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """M3C2-like distance along each voxel's normal, and its variance, at ``which``.
+
+    The cylinder (radius :data:`CYLINDER_RADIUS` voxels, half-length
+    :data:`CYLINDER_HALF_LENGTH`) is centred at the voxel on the source side and on the
+    target surface nearest along the normal (found from the nearest target voxel within
+    ``reach``); the distance is the difference of the mean positions along the normal of
+    both sides' voxels in it, its variance the sum of both means' variances. Where a
+    side has fewer than 2 voxels in it, a cylinder twice as wide and long is tried
+    (``widen``); NaN where the target is out of reach or that fails too.
+    """
+    dist, var = np.full(len(which), np.nan), np.full(len(which), np.nan)
+    if len(which) == 0 or len(tgt) == 0:
+        return dist, var
+    x, n = xyz[which], normals[which]
+    d0, j = tree.query(x, k=1, distance_upper_bound=reach, workers=-1)
+    reached = np.isfinite(d0)
+    jj = np.where(reached, j, 0)
+    nq = tgt_normals[jj]
+    cosang = np.einsum("ij,ij->i", n, nq)
+    off = tgt[jj] - x
+    # where the nearest target voxel's tangent plane meets the normal line
+    s0 = np.where(np.abs(cosang) > 0.3, np.einsum("ij,ij->i", off, nq)
+                  / np.where(np.abs(cosang) > 0.3, cosang, 1.0),
+                  np.einsum("ij,ij->i", off, n))
+    s0 = np.clip(s0, -reach, reach)
+    r, h = CYLINDER_RADIUS * voxel, CYLINDER_HALF_LENGTH * voxel
+    k = _CYLINDER_VOXELS
+    sides = []
+    for centre_shift, kd, pts in ((np.zeros(len(x)), src_tree, xyz), (s0, tree, tgt)):
+        c = x + centre_shift[:, None] * n
+        dd, idx = kd.query(c, k=min(k, len(pts)), distance_upper_bound=np.hypot(r, h),
+                           workers=-1)
+        dd, idx = dd.reshape(len(x), -1), idx.reshape(len(x), -1)
+        found = np.isfinite(dd)
+        rel = pts[np.where(found, idx, 0)] - x[:, None, :]
+        along = np.einsum("nkj,nj->nk", rel, n)
+        across2 = np.sum(rel * rel, axis=2) - along ** 2
+        inside = found & (across2 <= r * r) & (np.abs(along - centre_shift[:, None]) <= h)
+        cnt = inside.sum(1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.where(inside, along, 0.0).sum(1) / cnt
+            sd2 = np.where(inside, (along - mean[:, None]) ** 2, 0.0).sum(1) / (cnt - 1)
+            sides.append((mean, sd2 / cnt, cnt))
+    (ms, vs, cs), (mt, vt, ct) = sides
+    ok = reached & (cs >= _MIN_CYLINDER_VOXELS) & (ct >= _MIN_CYLINDER_VOXELS)
+    dist[ok] = (mt - ms)[ok]
+    var[ok] = (vs + vt)[ok]
+    redo = np.flatnonzero(reached & ~ok)
+    if widen and len(redo):
+        dist[redo], var[redo] = cylinder_distance(xyz, normals, which[redo], src_tree, tree, tgt,
+                                                  tgt_normals, 2.0 * voxel, reach, False)
+    return dist, var

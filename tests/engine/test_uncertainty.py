@@ -1,0 +1,129 @@
+"""The uncertainty stage: motion covariances, local determinability, normal distances."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from dvf_geo.dimensions import FREE_VARIANCE, significance, uncertainty_dimensions
+from dvf_geo.engine.fine import icp
+from dvf_geo.engine.uncertainty import (
+    MotionCovariance,
+    calibrated,
+    cylinder_distance,
+    local_scatter,
+)
+
+
+def _surface(kind: str, n: int = 40, step: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+    """Grid points of a plane, a ridge (varies along x only) or a bumpy surface, and their
+    exact unit normals."""
+    u, v = np.meshgrid(np.arange(n) * step, np.arange(n) * step, indexing="ij")
+    u, v = u.ravel(), v.ravel()
+    a, w = 0.5, 1.3
+    if kind == "plane":
+        z, gx, gy = 0 * u, 0 * u, 0 * u
+    elif kind == "ridge":
+        z, gx, gy = a * np.sin(w * u), a * w * np.cos(w * u), 0 * u
+    else:
+        z = a * np.sin(w * u) * np.cos(w * v)
+        gx, gy = a * w * np.cos(w * u) * np.cos(w * v), -a * w * np.sin(w * u) * np.sin(w * v)
+    nrm = np.column_stack([-gx, -gy, np.ones_like(u)])
+    return np.column_stack([u, v, z]), nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+
+
+def _covariance(kind: str, noise: float = 0.0, rng=None):
+    xyz, nrm = _surface(kind)
+    tgt = xyz + (0 if rng is None else rng.normal(0, noise, xyz.shape) * nrm)
+    n = len(xyz)
+    motion = np.zeros(n, np.int64)
+    R, t = np.tile(np.eye(3), (n, 1, 1)), np.zeros((n, 3))
+    if rng is not None:       # the fit to this noise draw (point-to-plane ICP from the truth)
+        R1, t1, _, _ = icp(xyz, np.zeros(n, np.int64), R[:1], t[:1], cKDTree(tgt), tgt, 10,
+                           0.5, 0.5, nrm)
+        R, t = np.repeat(R1, n, 0), np.repeat(t1, n, 0)
+    nb = cKDTree(xyz).query(xyz, k=9)[1][:, 1:]
+    mc = MotionCovariance(xyz, nb, motion, R, t, cKDTree(tgt), tgt, nrm, 0.5)
+    c = xyz.mean(axis=0)
+    return mc, mc.at(np.arange(n), xyz, R, t), R[0] @ c + t[0] - c
+
+
+@pytest.mark.parametrize("kind, rank", [("plane", 1), ("ridge", 2), ("bumps", 3)])
+def test_free_directions_show_in_the_rank(kind, rank):
+    _, cov, _ = _covariance(kind, 0.01, np.random.default_rng(1))
+    lam = np.linalg.eigvalsh(cov)
+    assert ((lam < 1e4).sum(1) == rank).all()
+    assert (lam[:, -1] >= FREE_VARIANCE if rank < 3 else lam[:, -1] < 1.0).all()
+
+
+def test_covariance_matches_the_spread_of_refits():
+    """The covariance of the displacement at the centroid agrees with the scatter of the
+    fits over independent noise draws (within the sampling error of 40 draws)."""
+    rng = np.random.default_rng(2)
+    fits, covs = [], []
+    for _ in range(40):
+        mc, cov, dc = _covariance("bumps", 0.02, rng)
+        fits.append(dc)
+        covs.append(mc.theta[0][3:, 3:])
+    spread = np.cov(np.array(fits).T)
+    model = np.mean(covs, axis=0)
+    ratio = np.trace(spread) / np.trace(model)
+    assert 0.5 < ratio < 2.0, ratio
+
+
+def test_rotations_reach_farther_points_more():
+    mc, cov, _ = _covariance("bumps", 0.02, np.random.default_rng(3))
+    xyz, _ = _surface("bumps")
+    far = np.linalg.norm(xyz - mc.centre[0], axis=1)
+    tr = np.trace(cov, axis1=1, axis2=2)
+    assert tr[far > np.percentile(far, 90)].mean() > 1.5 * tr[far < np.percentile(far, 10)].mean()
+
+
+def test_a_flat_neighbourhood_frees_the_in_plane_directions():
+    cov = np.tile(np.diag([1e-4, 1e-4, 1e-4]), (2, 1, 1))
+    flat = np.tile(np.diag([0.0, 0.0, 1.0]), (1, 1, 1))
+    rough = np.tile(np.diag([0.1, 0.1, 0.8]), (1, 1, 1))
+    out = calibrated(cov, np.concatenate([flat, rough]), np.full(2, 0.01), np.zeros((2, 3)))
+    assert (np.linalg.eigvalsh(out[0]) >= FREE_VARIANCE).sum() == 2
+    assert (np.linalg.eigvalsh(out[1]) < 1.0).all()
+    normals = np.tile([0.0, 0.0, 1.0], (5, 1))
+    nb = np.tile(np.arange(5), (5, 1))
+    assert np.allclose(local_scatter(normals, nb, np.arange(5))[0], np.diag([0, 0, 1.0]))
+
+
+def test_significance_tests_only_the_determined_directions():
+    cov = np.tile(np.diag([1e-4, 1e-4, FREE_VARIANCE]), (3, 1, 1))
+    d = np.array([[0.05, 0.0, 0.0],      # 5 sigma along a determined axis
+                  [0.0, 0.0, 50.0],      # only along the free axis
+                  [0.01, 0.0, 0.0]])     # 1 sigma
+    rank, lod, sig = significance(d, cov)
+    assert rank.tolist() == [2, 2, 2] and sig.tolist() == [1, 0, 0]
+    assert lod[0] == pytest.approx(np.sqrt(5.991465 * 1e-4))
+
+
+def test_registration_error_is_added_in_quadrature():
+    d = np.array([[0.1, 0.0, 0.0], [np.nan, np.nan, np.nan]])
+    cov6 = np.array([[1e-4, 0, 0, 1e-4, 0, 1e-4], [np.nan] * 6])
+    normal = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    a = uncertainty_dimensions(d, cov6, normal, np.array([0.0, 0.2]), np.array([1e-4, 4e-4]))
+    b = uncertainty_dimensions(d, cov6, normal, np.array([0.0, 0.2]), np.array([1e-4, 4e-4]),
+                               registration_error=0.02)
+    assert b["DVFCovXX"][0] == pytest.approx(1e-4 + 4e-4) and np.isnan(b["DVFCovXX"][1])
+    assert b["DVFNormalLoD95"][1] == pytest.approx(1.96 * np.sqrt(8e-4), rel=1e-6)
+    assert a["DVFSignificant"][0] == 1 and b["DVFSignificant"][0] == 1
+    assert a["DVFRank"].tolist() == [3, 0]
+
+
+def test_cylinder_distance_of_a_plane_shifted_along_its_normal():
+    rng = np.random.default_rng(4)
+    xyz, nrm = _surface("plane", 30, 0.3)
+    xyz = xyz + rng.normal(0, 0.01, xyz.shape) * nrm
+    tgt = xyz + [0.05, -0.08, 0.3] + rng.normal(0, 0.01, xyz.shape) * nrm
+    which = np.arange(len(xyz))
+    d, var = cylinder_distance(xyz, nrm, which, cKDTree(xyz), cKDTree(tgt), tgt, nrm, 0.3, 5.0)
+    inner = np.all((xyz[:, :2] > 2) & (xyz[:, :2] < 7), axis=1)
+    assert np.allclose(d[inner], 0.3, atol=0.02)
+    assert (np.sqrt(var[inner]) < 0.02).all() and (var[inner] > 0).all()
+    d, _ = cylinder_distance(xyz, nrm, which, cKDTree(xyz), cKDTree(tgt), tgt, nrm, 0.3, 0.1)
+    assert np.isnan(d).all()          # the target beyond reach: no answer
