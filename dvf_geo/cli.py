@@ -166,15 +166,22 @@ def simulate(out, preset, seed, pose_error_px, no_images, overwrite, progress, q
               help="Folder of a simulated scene (dvfgeo simulate).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False),
               help="Also write the scores to this JSON file.")
-def evaluate(dvf, truth, json_path):
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False),
+              help="Also draw the calibration curve of the uncertainties (PNG).")
+def evaluate(dvf, truth, json_path, plot_path):
     """Score a displacement field against a simulated scene's ground truth."""
     from .atomic import write_json
-    from .products.evaluate import evaluate as _evaluate, format_table
+    from .errors import InputError
+    from .products.evaluate import evaluate as _evaluate, format_table, plot_calibration
 
     report = _evaluate(dvf, truth)
     click.echo(format_table(report))
     if json_path:
         write_json(json_path, report)
+    if plot_path:
+        if "calibration_curve" not in report:
+            raise InputError("has no uncertainty dimensions to draw a calibration curve of", dvf)
+        plot_calibration(report, plot_path)
 
 
 @main.command()
@@ -244,12 +251,16 @@ def compare(dvf, stations, out, radius, columns, stations_crs, station_radius, o
               help="Memory limit of each local worker (e.g. 4GB; auto: RAM / workers).")
 @click.option("--copc", is_flag=True, help="Also write displacements.copc.laz, a COPC copy "
               "of the field (streamed from displacements.laz).")
+@click.option("--check", type=click.Choice(["backward"]), default=None,
+              help="An independent self-check: also estimate target to source and mark the "
+              "vectors whose round trip closes within their 95 % region (DVFConsistent; "
+              "about twice the run time).")
 @max_displacement_option
 @registration_error_option
 @overwrite_option
 @progress_options
 def run(source, target, out, mode, source_images, source_cameras, target_images,
-        target_cameras, method, config_path, workers, scheduler, worker_memory, copc,
+        target_cameras, method, config_path, workers, scheduler, worker_memory, copc, check,
         max_displacement, registration_error, overwrite, progress, quiet):
     """Estimate the displacement field from SOURCE to TARGET.
 
@@ -262,7 +273,7 @@ def run(source, target, out, mode, source_images, source_cameras, target_images,
     if workers is not None and scheduler is not None:
         raise click.UsageError("give --workers or --scheduler, not both")
     cfg = load_config(config_path, max_displacement=max_displacement, mode=mode,
-                      registration_error=registration_error)
+                      registration_error=registration_error, check=check)
     info = _run(source, target, out, cfg, method, overwrite, progress, progress.log,
                 source_images, source_cameras, target_images, target_cameras, workers,
                 scheduler, worker_memory, copc)

@@ -297,6 +297,9 @@ class RunConfig:
     #: Co-registration error of the two epochs (m, 1σ per axis), added in quadrature to
     #: every covariance and normal distance variance; also the m3c2 baseline's reg_error.
     registration_error: float = 0.0
+    #: An independent self-check: "backward" also estimates target to source and marks the
+    #: vectors whose round trip closes within their 95 % region (DVFConsistent); None: none.
+    check: str | None = None
     #: "3d", "2d" or "fusion" (images); None: fusion when images are given, else 3d.
     mode: str | None = None
     levels: tuple[int, ...] = (1, 2, 3)
@@ -340,6 +343,7 @@ def validate(cfg: RunConfig) -> None:
          and math.isfinite(cfg.registration_error) and cfg.registration_error >= 0,
          "registration_error must be a finite number >= 0"),
         (cfg.mode in (None, "3d", "2d", "fusion"), "mode must be 3d, 2d or fusion"),
+        (cfg.check in (None, "backward"), "check must be backward (or unset)"),
         (len(cfg.levels) > 0 and set(cfg.levels) <= {1, 2, 3}, "levels must be among 1, 2, 3"),
         (cfg.tiling.max_points_per_tile >= 1000, "tiling.max_points_per_tile must be >= 1000"),
         (cfg.tiling.margin is None or cfg.tiling.margin >= 0, "tiling.margin must be >= 0"),

@@ -73,6 +73,22 @@ def largest_sigma(dims: dict[str, np.ndarray]) -> np.ndarray:
     return out
 
 
+def mahalanobis(err: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """eᵀΣ⁺e over the determined directions of each (N, 3, 3) covariance (the variances
+    below :data:`DETERMINED_LIMIT`), and their number r (the rank)."""
+    lam, V = np.linalg.eigh(cov)
+    det = lam < DETERMINED_LIMIT
+    proj = np.einsum("nij,ni->nj", V, err)              # e in the eigenbasis
+    m2 = np.where(det, proj ** 2 / np.maximum(lam, 1e-30), 0.0).sum(1)
+    return m2, det.sum(1)
+
+
+def within_95(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Whether each (N, 3) error lies in its 95 % region: eᵀΣ⁺e ≤ χ²_r (False at rank 0)."""
+    m2, r = mahalanobis(err, cov)
+    return (r > 0) & (m2 <= CHI2_95[np.maximum(r, 1)])
+
+
 def significance(displacement: np.ndarray, cov: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Rank, LoD95 along the vector and the 95 % significance of (N, 3) vectors.
@@ -85,12 +101,9 @@ def significance(displacement: np.ndarray, cov: np.ndarray
     ok = np.isfinite(displacement).all(axis=1) & np.isfinite(cov).all(axis=(1, 2))
     if not ok.any():
         return rank, lod, sig
-    d, lam, V = displacement[ok], *np.linalg.eigh(cov[ok])
-    det = lam < DETERMINED_LIMIT
-    r = det.sum(1)
-    proj = np.einsum("nij,ni->nj", V, d)                  # d in the eigenbasis
+    d = displacement[ok]
+    m2, r = mahalanobis(d, cov[ok])
     with np.errstate(divide="ignore", invalid="ignore"):
-        m2 = np.where(det, proj ** 2 / np.maximum(lam, 1e-30), 0.0).sum(1)
         u = d / np.linalg.norm(d, axis=1, keepdims=True)
     var_u = np.einsum("ni,nij,nj->n", u, cov[ok], u)
     rank[ok] = r

@@ -23,15 +23,17 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..dimensions import FREE_VARIANCE
+from ..dimensions import FREE_VARIANCE, within_95
 
 #: Relative size of an information eigenvalue below which its direction counts as free.
 _FREE_RATIO = 1e-7
-#: What the fit's covariance leaves out, learned on simulated truth (development seeds
-#: only; docs/uncertainty.md): a factor on its standard deviations, a floor as a share of
-#: the fit's residual standard deviation, and an error proportional to the displacement
-#: (a rigid motion only approximates a deforming surface).
-INFLATION, RESIDUAL_FLOOR, RELATIVE_ERROR = 1.25, 0.25, 0.03
+#: What the fit's covariance leaves out, learned on development data only (simulated seeds
+#: small-3 and small-7, and a split of the lone-star scan's northern half; see
+#: docs/uncertainty.md): a factor on its standard deviations, a floor as a multiple of the
+#: fit's residual standard deviation (a motion is not known better than its residuals
+#: scatter: systematic differences of the two samplings, vegetation), and an error
+#: proportional to the displacement (a rigid motion only approximates a deforming surface).
+INFLATION, RESIDUAL_FLOOR, RELATIVE_ERROR = 1.0, 1.5, 0.02
 #: A direction counts as determined at a voxel only where the normals around it vary
 #: along it by at least this much (mean of (n·u)² over the voxel and its neighbours): a
 #: flat neighbourhood verifies no in-plane motion, whatever the rest of its patch says.
@@ -243,3 +245,31 @@ def cylinder_distance(xyz: np.ndarray, normals: np.ndarray, which: np.ndarray,
         dist[redo], var[redo] = cylinder_distance(xyz, normals, which[redo], src_tree, tree, tgt,
                                                   tgt_normals, 2.0 * voxel, reach, False)
     return dist, var
+
+
+def round_trip(points: np.ndarray, displacement: np.ndarray, cov: np.ndarray,
+               back_points: np.ndarray, back_displacement: np.ndarray, back_cov: np.ndarray,
+               reach: float) -> np.ndarray:
+    """The backward check: (N,) uint8, 1 where a vector's round trip closes within its 95 %
+    region.
+
+    Each point moved by its vector meets the nearest point of the backward estimate (target
+    to source, within ``reach``); the round trip misses by the sum of both vectors, tested
+    against the sum of both covariances (eᵀΣ⁺e ≤ χ²_r). 0 where it misses, where there is
+    no vector, or no backward vector within reach.
+    """
+    out = np.zeros(len(points), np.uint8)
+    has = np.isfinite(displacement).all(axis=1) & np.isfinite(cov).all(axis=(1, 2))
+    back = np.isfinite(back_displacement).all(axis=1) & np.isfinite(back_cov).all(axis=(1, 2))
+    if not has.any() or not back.any():
+        return out
+    idx = np.flatnonzero(back)
+    origin = back_points[idx].min(axis=0)
+    d, j = cKDTree(back_points[idx] - origin).query(
+        points[has] + displacement[has] - origin, k=1, distance_upper_bound=reach, workers=-1)
+    met = np.isfinite(d)
+    jj = idx[np.where(met, j, 0)]
+    miss = displacement[has] + back_displacement[jj]
+    ok = met & within_95(miss, cov[has] + back_cov[jj])
+    out[np.flatnonzero(has)[ok]] = 1
+    return out

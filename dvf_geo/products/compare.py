@@ -13,6 +13,11 @@ estimates within ``radius`` (3D, 15 m by default), with ``S(e)`` the mean of the
 about the mean, ``mean(|v - mean(v)|)``, of each component and of the magnitudes.
 ``status``: ``ok``; ``no_estimate_nearest`` (the nearest point has none; the mean is given);
 ``no_estimate`` (none within the radius); ``outside_cloud`` (no source point within it).
+
+Where the field has covariances: ``nn_mahalanobis`` = sqrt(eᵀ(Σ + Σs)⁺e), the normalised error
+of the nearest estimate, with Σ its covariance, Σs = diag(sx², sy², sz²) the station's own (the
+optional columns sx, sy, sz; zero without them) and the pseudo-inverse over the r = ``nn_rank``
+determined directions; ``nn_agree95`` = 1 where eᵀ(Σ + Σs)⁺e ≤ χ²_r (the two agree at 95 %).
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from ..atomic import atomic_path, prepare_out_dir, write_json
+from ..dimensions import COVARIANCE_NAMES, full_covariance, mahalanobis, within_95
 from ..errors import InputError
 from ..progress import silent
 from .gis import write_layers
@@ -36,6 +42,8 @@ from .laz import read_dvf
 
 PRODUCTS = ("stations.csv", "stations.gpkg", "compare.json")
 FIELDS = ("name", "x", "y", "z", "dx", "dy", "dz")
+#: Optional columns: the 1σ of the measured displacement (m).
+SIGMA = ("sx", "sy", "sz")
 DEFAULT_RADIUS = 15.0
 _DEV = ("dev_x", "dev_y", "dev_z", "dev_s", "dev_vec")
 STATUS = ("ok", "no_estimate_nearest", "no_estimate", "outside_cloud")
@@ -52,6 +60,7 @@ class Stations:
     xyz: np.ndarray              #: (S, 3) float64 positions at epoch 1
     d: np.ndarray                #: (S, 3) measured displacements (m)
     extra: dict[str, np.ndarray]  #: other columns (float where all are numbers, else str)
+    sigma: np.ndarray | None = None  #: (S, 3) 1σ of ``d`` (m), from sx, sy, sz
 
 
 def _pairs(items: Iterable[str], what: str) -> list[tuple[str, str]]:
@@ -69,10 +78,10 @@ def _pairs(items: Iterable[str], what: str) -> list[tuple[str, str]]:
 def parse_columns(items: Iterable[str]) -> dict[str, str]:
     """``--columns name=ID,x=E,...``: the contract's field name to the file's header name."""
     mapping = dict(_pairs(items, "--columns"))
-    unknown = sorted(set(mapping) - set(FIELDS))
+    unknown = sorted(set(mapping) - set(FIELDS) - set(SIGMA))
     if unknown:
         raise InputError(f"--columns: unknown field(s) {', '.join(unknown)} "
-                         f"(fields: {', '.join(FIELDS)})")
+                         f"(fields: {', '.join(FIELDS + SIGMA)})")
     return mapping
 
 
@@ -162,11 +171,35 @@ def read_stations(path: str | os.PathLike, columns: dict[str, str] | None = None
                  for n in dup]
         raise InputError(f"duplicate station name(s): {'; '.join(where)}", path)
     values = np.array(numbers, dtype=np.float64)
+    sigma, spos = _sigma(header, rows, lines, names, columns, path)
     extra = {h: np.array([r[i] for r in rows], dtype=object) for i, h in enumerate(header)
-             if i not in pos.values()}
+             if i not in pos.values() and i not in spos}
     extra = {h: v.astype(np.float64) if all(np.isfinite([_float(x) for x in v])) else v
              for h, v in extra.items()}
-    return Stations(path, names, values[:, :3], values[:, 3:], extra)
+    return Stations(path, names, values[:, :3], values[:, 3:], extra, sigma)
+
+
+def _sigma(header: list[str], rows: list[list[str]], lines: list[int], names: list[str],
+           columns: dict[str, str] | None, path: Path) -> tuple[np.ndarray | None, set[int]]:
+    """The optional sx, sy, sz columns (all three or none; finite numbers >= 0)."""
+    field = {k: (columns or {}).get(k, k) for k in SIGMA}
+    present = [k for k in SIGMA if field[k] in header]
+    if not present:
+        return None, set()
+    if len(present) < 3:
+        raise InputError(f"column(s) {', '.join(present)} without "
+                         f"{', '.join(k for k in SIGMA if k not in present)}: the station "
+                         "sigmas need all of sx, sy, sz", path)
+    pos = [header.index(field[k]) for k in SIGMA]
+    out = np.empty((len(rows), 3))
+    for i, (row, line, name) in enumerate(zip(rows, lines, names)):
+        for k, (c, key) in enumerate(zip(pos, SIGMA)):
+            v = _number(row[c], path, line, name, field[key])
+            if v < 0 or math.isinf(v):
+                raise InputError(f"row {line} (station {name!r}), column {field[key]}: "
+                                 f"{row[c]!r} is not a standard deviation (>= 0)", path)
+            out[i, k] = v
+    return out, set(pos)
 
 
 def reproject(stations: Stations, source_crs, target_crs) -> Stations:
@@ -218,7 +251,7 @@ def deviations(estimate: np.ndarray, magnitude: np.ndarray,
 
 
 def station_table(stations: Stations, xyz: np.ndarray, d: np.ndarray, level: np.ndarray,
-                  radii: np.ndarray) -> dict[str, np.ndarray]:
+                  radii: np.ndarray, cov: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Compare a field (source points ``xyz``, vectors ``d``, ``level`` 0 where none) with
     stations in its CRS, each with its radius in ``radii`` (see the module docstring).
 
@@ -226,7 +259,9 @@ def station_table(stations: Stations, xyz: np.ndarray, d: np.ndarray, level: np.
     -------
     dict
         Columns of length S: ``name``, ``x``, ``y``, ``z``, ``dx``, ``dy``, ``dz``, ``ds``, the
-        extra columns, ``radius``, ``status``, ``nn_*``, ``n_radius``, ``mean_*``, ``mad_*``.
+        extra columns, ``radius``, ``status``, ``nn_*``, ``n_radius``, ``mean_*``, ``mad_*``;
+        with the field's (N, 3, 3) covariances ``cov``, ``nn_mahalanobis``, ``nn_rank`` and
+        ``nn_agree95``.
     """
     from scipy.spatial import cKDTree
 
@@ -237,6 +272,7 @@ def station_table(stations: Stations, xyz: np.ndarray, d: np.ndarray, level: np.
                                 & (xyz <= stations.xyz.max(axis=0) + reach), axis=1))
     nn_vec, mean_vec, mad = (np.full((s, k), np.nan) for k in (3, 3, 4))
     nn_dist, mean_mag, count = np.full(s, np.nan), np.full(s, np.nan), np.zeros(s, np.int64)
+    nn_cov = np.full((s, 3, 3), np.nan)
     status = np.array(["outside_cloud"] * s, dtype=object)
     tree = cKDTree(xyz[idx]) if len(idx) else None
     dist, nn = tree.query(stations.xyz) if tree is not None else (np.full(s, np.inf), None)
@@ -247,6 +283,8 @@ def station_table(stations: Stations, xyz: np.ndarray, d: np.ndarray, level: np.
         count[i] = len(members)
         status[i] = "ok" if est[j] else "no_estimate_nearest" if len(members) else "no_estimate"
         nn_vec[i] = d[j] if est[j] else np.nan
+        if cov is not None and est[j]:
+            nn_cov[i] = cov[j]
         if len(members):
             v = np.column_stack([d[members], np.linalg.norm(d[members], axis=1)])
             mean_vec[i], mean_mag[i] = v[:, :3].mean(axis=0), v[:, 3].mean()
@@ -255,6 +293,8 @@ def station_table(stations: Stations, xyz: np.ndarray, d: np.ndarray, level: np.
                 **{k: stations.xyz[:, i] for i, k in enumerate("xyz")},
                 **{f"d{k}": stations.d[:, i] for i, k in enumerate("xyz")},
                 "ds": np.linalg.norm(stations.d, axis=1)}
+    if stations.sigma is not None:
+        measured |= {k: stations.sigma[:, i] for i, k in enumerate(SIGMA)}
     result = {"radius": np.asarray(radii, dtype=np.float64), "status": status,
               "nn_distance": nn_dist}
     for prefix, vec, smag in (("nn", nn_vec, np.linalg.norm(nn_vec, axis=1)),
@@ -264,9 +304,25 @@ def station_table(stations: Stations, xyz: np.ndarray, d: np.ndarray, level: np.
         result[f"{prefix}_ds"] = smag
         result.update({f"{prefix}_{k}": v for k, v in deviations(vec, smag, stations.d).items()})
     result.update({f"mad_d{k}": mad[:, i] for i, k in enumerate("xyzs")})
+    if cov is not None:
+        result.update(_agreement(nn_vec - stations.d, nn_cov, stations.sigma))
     taken = {"run", *measured, *result}             # station columns keep their place
     extra = {(k if k not in taken else f"station_{k}"): v for k, v in stations.extra.items()}
     return {**measured, **extra, **result}
+
+
+def _agreement(err: np.ndarray, cov: np.ndarray, sigma: np.ndarray | None
+               ) -> dict[str, np.ndarray]:
+    """Each station's normalised error against the estimate's and its own covariance."""
+    total = cov + (0.0 if sigma is None else np.einsum("si,ij->sij", sigma ** 2, np.eye(3)))
+    m = np.full(len(err), np.nan)
+    rank, agree = np.zeros(len(err), np.int64), np.full(len(err), np.nan)
+    ok = np.isfinite(err).all(axis=1) & np.isfinite(total).all(axis=(1, 2))
+    if ok.any():
+        m2, r = mahalanobis(err[ok], total[ok])
+        m[ok], rank[ok] = np.sqrt(m2), r
+        agree[ok] = np.where(r > 0, within_95(err[ok], total[ok]), np.nan)
+    return {"nn_mahalanobis": m, "nn_rank": rank, "nn_agree95": agree}
 
 
 def summarise(table: dict[str, np.ndarray]) -> dict:
@@ -276,8 +332,11 @@ def summarise(table: dict[str, np.ndarray]) -> dict:
         return {"median": _plain(np.median(v)) if len(v) else None,
                 "max": _plain(v.max()) if len(v) else None}
 
+    agree = table.get("nn_agree95", np.zeros(0)).astype(np.float64)
     return {"stations": len(table["name"]),
             "status": {k: int(np.sum(table["status"] == k)) for k in STATUS},
+            "agree95": {"tested": int(np.isfinite(agree).sum()),
+                        "agree": int(np.nansum(agree))},
             **{p: {k: stats(table[f"{p}_{k}"].astype(np.float64)) for k in _DEV}
                for p in ("nn", "mean")}}
 
@@ -378,8 +437,10 @@ def compare(dvf: str | os.PathLike | Iterable[str | os.PathLike], stations: str 
                 st = reproject(st, source_crs, crs)
         elif (cloud.crs is None) != (crs is None) or (crs is not None and cloud.crs != crs):
             raise InputError(f"CRS differs from that of {paths[0]}", path)
+        cov = full_covariance(np.column_stack([cloud.dims[n] for n in COVARIANCE_NAMES])) \
+            if all(n in cloud.dims for n in COVARIANCE_NAMES) else None
         table = {"run": np.array([name] * len(st.names), dtype=object),
-                 **station_table(st, cloud.xyz, d, level, radii)}
+                 **station_table(st, cloud.xyz, d, level, radii, cov)}
         if np.all(table["status"] == "outside_cloud"):
             log(f"{path}: no station lies within its radius of any point; are the stations "
                 "in the cloud's CRS (see --stations-crs)?")
@@ -403,7 +464,8 @@ def compare(dvf: str | os.PathLike | Iterable[str | os.PathLike], stations: str 
 _TABLE = [("run", "run"), ("station", "name"), ("status", "status"),
           ("nn_dist", "nn_distance"), *((f"nn|d{c.upper()}|", f"nn_dev_{c}") for c in "xyzs"),
           ("radius", "radius"), ("n", "n_radius"),
-          *((f"mean|d{c.upper()}|", f"mean_dev_{c}") for c in "xyzs"), ("MAD(S)", "mad_ds")]
+          *((f"mean|d{c.upper()}|", f"mean_dev_{c}") for c in "xyzs"), ("MAD(S)", "mad_ds"),
+          ("nn_m", "nn_mahalanobis"), ("agree95", "nn_agree95")]
 
 
 def format_table(report: dict) -> str:
@@ -419,7 +481,7 @@ def format_table(report: dict) -> str:
         prefix, dev = key.split("_", 1)
         return fmt(report["summary"][prefix][dev][stat])
 
-    rows = [[h for h, _ in cols]] + [[fmt(r[k]) for _, k in cols] for r in report["rows"]]
+    rows = [[h for h, _ in cols]] + [[fmt(r.get(k)) for _, k in cols] for r in report["rows"]]
     rows += [[stat if k == "name" else summary(k, stat) for _, k in cols]
              for stat in ("median", "max")]
     widths = [max(map(len, c)) for c in zip(*rows)]

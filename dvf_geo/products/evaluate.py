@@ -16,6 +16,8 @@ With the uncertainty dimensions of contracts.md (the definitions there):
 * ``false_alarms``: share of the vectors of points that did not move that are flagged
   significant; ``detection``: share of the rank-3 vectors of points that moved at least
   5 resolutions that are flagged;
+* ``check_caught``, ``check_marked_right`` (with ``--check backward``): share of the wrong
+  vectors that the round trip flags (DVFConsistent 0), and of the right ones;
 * ``normal_coverage``: share of points with a normal distance; ``normal_accurate``: share of
   points whose normal distance lies within one resolution of the truth's normal component;
   ``normal_calibration``: share of normal distances whose error is within their LoD95.
@@ -30,7 +32,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..dimensions import CHI2_95, COVARIANCE_NAMES, DETERMINED_LIMIT, full_covariance
+from ..atomic import atomic_path
+from ..dimensions import COVARIANCE_NAMES, full_covariance, mahalanobis, within_95
 from ..errors import InputError
 from ..resolution import mean_resolution, spatial_coverage
 from .laz import read_dvf
@@ -73,38 +76,86 @@ def _share(mask: np.ndarray, of: np.ndarray) -> float | None:
     return float(mask[of].mean()) if of.any() else None
 
 
-def inside_region(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
-    """Whether each (N, 3) error lies in its 95 % region (eᵀΣ⁺e ≤ χ²_r over the r
-    determined directions of the (N, 3, 3) covariance)."""
-    lam, V = np.linalg.eigh(cov)
-    det = lam < DETERMINED_LIMIT
-    proj = np.einsum("nij,ni->nj", V, err)
-    m2 = np.where(det, proj ** 2 / np.maximum(lam, 1e-30), 0.0).sum(1)
-    return m2 <= CHI2_95[np.maximum(det.sum(1), 1)]
+def _vectors(est: np.ndarray, u: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The (N, 3, 3) covariances and which points have a vector with one (rank > 0)."""
+    cov = full_covariance(np.column_stack([u[k] for k in COVARIANCE_NAMES]))
+    return cov, np.isfinite(est).all(axis=1) & np.isfinite(cov).all(axis=(1, 2)) \
+        & (u["DVFRank"] > 0)
+
+
+def _normal_errors(truth: np.ndarray, u: dict[str, np.ndarray]) -> tuple[np.ndarray, ...]:
+    """Which points have a normal distance, its absolute error and its LoD95."""
+    n = np.column_stack([u[f"DVFNormal{a}"] for a in "XYZ"]).astype(float)
+    nd = u["DVFNormalDistance"].astype(float)
+    has = np.isfinite(nd) & np.isfinite(n).all(axis=1)
+    return has, np.abs(nd - np.einsum("ij,ij->i", np.nan_to_num(n), truth)), \
+        u["DVFNormalLoD95"].astype(float)
 
 
 def _trust(est: np.ndarray, truth: np.ndarray, res: float, u: dict[str, np.ndarray]) -> dict:
     """The trust scores (see the module's docstring) of one set of points."""
-    valid = np.isfinite(est).all(axis=1)
-    cov = full_covariance(np.column_stack([u[k] for k in COVARIANCE_NAMES]))
-    valid &= np.isfinite(cov).all(axis=(1, 2)) & (u["DVFRank"] > 0)
+    cov, valid = _vectors(est, u)
     err = est - truth
     wrong = np.linalg.norm(np.where(valid[:, None], err, 0.0), axis=1) > res
     inside = np.zeros(len(est), bool)
-    inside[valid] = inside_region(err[valid], cov[valid])
+    inside[valid] = within_95(err[valid], cov[valid])
     moved = np.linalg.norm(truth, axis=1)
     sig = u["DVFSignificant"] > 0
-    n = np.column_stack([u["DVFNormalX"], u["DVFNormalY"], u["DVFNormalZ"]]).astype(float)
-    nd = u["DVFNormalDistance"].astype(float)
-    has_n = np.isfinite(nd) & np.isfinite(n).all(axis=1)
-    nerr = np.abs(nd - np.einsum("ij,ij->i", np.nan_to_num(n), truth))
-    return {"calibration": _share(inside, valid),
+    has_n, nerr, nlod = _normal_errors(truth, u)
+    check = {}
+    if "DVFConsistent" in u:           # the backward check: wrong vectors caught, right marked
+        flagged = u["DVFConsistent"] == 0
+        check = {"check_caught": _share(flagged, valid & wrong),
+                 "check_marked_right": _share(flagged, valid & ~wrong)}
+    return check | {"calibration": _share(inside, valid),
             "confidently_wrong": float(np.mean(valid & wrong & ~inside)),
             "false_alarms": _share(sig, valid & (moved == 0)),
             "detection": _share(sig, valid & (u["DVFRank"] == 3) & (moved >= 5 * res)),
             "normal_coverage": float(has_n.mean()),
             "normal_accurate": float(np.mean(has_n & (nerr <= res))),
-            "normal_calibration": _share(nerr <= u["DVFNormalLoD95"], has_n)}
+            "normal_calibration": _share(nerr <= nlod, has_n)}
+
+
+#: Nominal probabilities of the calibration curve.
+NOMINAL = (0.5, 0.68, 0.8, 0.9, 0.95, 0.99)
+
+
+def calibration_curve(est: np.ndarray, truth: np.ndarray, u: dict[str, np.ndarray]) -> dict:
+    """Share of the vectors (and normal distances) whose error lies within their region of
+    each :data:`NOMINAL` probability: a calibrated field follows the 1:1 line."""
+    from scipy.stats import chi2, norm
+
+    cov, valid = _vectors(est, u)
+    m2, r = mahalanobis(est[valid] - truth[valid], cov[valid]) if valid.any() \
+        else (np.zeros(0), np.zeros(0, int))
+    has, nerr, nlod = _normal_errors(truth, u)
+    z = nerr[has] / (nlod[has] / 1.96)
+    vec = [float(np.mean(m2 <= chi2.ppf(p, np.maximum(r, 1)))) if len(m2) else None
+           for p in NOMINAL]
+    nrm = [float(np.mean(z <= norm.ppf(0.5 + p / 2))) if len(z) else None for p in NOMINAL]
+    return {"nominal": list(NOMINAL), "vectors": vec, "normal": nrm}
+
+
+def plot_calibration(report: dict, path: str | os.PathLike) -> Path:
+    """Draw the report's calibration curve (PNG)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    c = report["calibration_curve"]
+    fig = Figure(figsize=(5.5, 5), dpi=110, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    ax.plot([0, 1], [0, 1], "k--", lw=0.8, label="calibrated")
+    for key, label in (("vectors", "vectors (eᵀΣ⁺e ≤ χ²_r)"), ("normal", "normal distances")):
+        if all(v is not None for v in c[key]):
+            ax.plot(c["nominal"], c[key], "o-", label=label)
+    ax.set(xlabel="nominal probability", ylabel="share of true errors inside", xlim=(0.4, 1),
+           ylim=(0.4, 1), title=f"Calibration: {Path(report['dvf']).name}")
+    ax.legend()
+    path = Path(path)
+    with atomic_path(path, suffix=".tmp.png") as tmp:
+        fig.savefig(tmp, format="png")
+    return path
 
 
 def _scores(xyz: np.ndarray, est: np.ndarray, truth: np.ndarray, res: float,
@@ -157,6 +208,10 @@ def evaluate(dvf: str | os.PathLike, truth_dir: str | os.PathLike) -> dict:
                         cloud.dims[k].dtype)
             a[hit] = cloud.dims[k][idx[hit]]
             unc[k] = a[keep]
+        if "DVFConsistent" in cloud.dims:
+            a = np.zeros(len(idx), np.uint8)
+            a[hit] = cloud.dims["DVFConsistent"][idx[hit]]
+            unc["DVFConsistent"] = a[keep]
     xyz, est, tdisp, region = tcloud.xyz[keep], est[keep], tdisp[keep], region[keep]
     res = mean_resolution(xyz)
     origin = xyz.min(axis=0)
@@ -164,6 +219,8 @@ def evaluate(dvf: str | os.PathLike, truth_dir: str | os.PathLike) -> dict:
               "matched_points": int(np.sum(idx[keep] >= 0)),
               "dvf_points": int(len(cloud)), "source_points": int(keep.sum()),
               "overall": _scores(xyz, est, tdisp, res, origin, unc), "regions": {}}
+    if unc is not None:
+        report["calibration_curve"] = calibration_curve(est, tdisp, unc)
     for code in sorted(set(np.unique(region)) | {c for c in names if c != OUTLIER}):
         sel = region == code
         if sel.any():

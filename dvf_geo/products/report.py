@@ -27,7 +27,7 @@ from ..progress import silent
 
 #: Most points drawn in one map (more are thinned on a horizontal grid).
 MAX_PLOT_POINTS = 200_000
-FIGURES = ("magnitude", "azimuth", "elevation", "histograms", "levels")
+FIGURES = ("magnitude", "azimuth", "elevation", "histograms", "levels", "trust")
 _LEVEL_COLOURS = ("#c8c8c8", "#1b9e77", "#d95f02", "#7570b3")
 _KEY_CONFIG = {"dvf": ("levels", "seed", "tiling.max_points_per_tile", "tiling.margin",
                        "sampling.voxel_factor", "descriptor.name", "coarse.pooling",
@@ -108,7 +108,26 @@ def _hist(ax, v, title, unit="m", bins=80):
     ax.set(title=title, xlabel=unit, ylabel="points")
 
 
-def _plots(folder: Path, xy, d, level, image, stations) -> dict[str, Path]:
+def _trust(fig, axes, xy, trust: dict[str, np.ndarray]) -> None:
+    """Significance of the vectors, and the normal distance where it exceeds its LoD95."""
+    sig, nd, lod = (trust[k] for k in ("DVFSignificant", "DVFNormalDistance", "DVFNormalLoD95"))
+    rank = trust["DVFRank"]
+    ax, bx = axes
+    for sel, colour, label in ((rank == 0, "#dddddd", "no vector"),
+                               ((rank > 0) & (sig == 0), "#88aadd", "not significant"),
+                               ((rank > 0) & (sig > 0), "#cc3311", "significant at 95 %")):
+        ax.scatter(xy[sel, 0], xy[sel, 1], c=colour, s=1.0, linewidths=0,
+                   label=f"{label} ({int(sel.sum())})")
+    ax.set(title="Significance of the vectors", xlabel="x - x0 (m)", ylabel="y - y0 (m)",
+           aspect="equal")
+    ax.legend(loc="upper right", fontsize=7, markerscale=6)
+    detected = np.where(np.abs(nd) > lod, nd, np.nan)
+    top = float(np.nanpercentile(np.abs(detected), 99)) if np.isfinite(detected).any() else 1.0
+    _map(fig, bx, xy, detected, "Normal distance beyond its LoD95", "normal distance (m)",
+         extend="both", cmap="RdBu_r", vmin=-max(top, 1e-6), vmax=max(top, 1e-6))
+
+
+def _plots(folder: Path, xy, d, level, image, stations, trust=None) -> dict[str, Path]:
     from matplotlib.colors import BoundaryNorm, ListedColormap
 
     paths = {}
@@ -149,6 +168,9 @@ def _plots(folder: Path, xy, d, level, image, stations) -> dict[str, Path]:
         axes[1].set(title=f"Image-anchored points ({int(on.sum())} shown)",
                     xlabel="x - x0 (m)", ylabel="y - y0 (m)", aspect="equal")
     save("levels", fig)
+    fig, axes = _figure(2, width=13, height=5.5)
+    _trust(fig, axes, xy, trust)
+    save("trust", fig)
     if stations is not None:
         fig, (ax,) = _figure(width=6.5, height=6)
         num = lambda k: np.array([np.nan if r.get(k) is None else r[k] for r in stations],
@@ -286,6 +308,15 @@ def _page(run_dir: Path, info: dict, cloud, origin, figures: dict[str, Path], ca
             f"</p>{body}</body></html>\n")
 
 
+def _trust_dims(cloud, keep: np.ndarray) -> dict[str, np.ndarray]:
+    """The significance and normal distance dimensions at ``keep`` (none: no vector)."""
+    n = len(keep)
+    empty = {"DVFRank": np.zeros(n), "DVFSignificant": np.zeros(n),
+             "DVFNormalDistance": np.full(n, np.nan), "DVFNormalLoD95": np.full(n, np.nan)}
+    return {k: np.asarray(cloud.dims[k], np.float64)[keep] if k in cloud.dims else v
+            for k, v in empty.items()}
+
+
 def write_report(run_dir: str | os.PathLike, compare_dir: str | os.PathLike | None = None,
                  out: str | os.PathLike | None = None, overwrite: bool = False,
                  progress: Callable[[str, float], None] = silent) -> Path:
@@ -371,6 +402,10 @@ def write_report(run_dir: str | os.PathLike, compare_dir: str | os.PathLike | No
                               "estimated points (0.5-99.5 % range; the tails are clipped).",
                 "levels": f"DVF level (0 none, 1-3 partition level)"
                           f"{' and image-anchored points' if image is not None else ''}. {where}",
+                "trust": f"Left: vectors significant at 95 % (dᵀΣ⁺d > χ²_r over their "
+                         f"determined directions). Right: the displacement along the surface "
+                         f"normal (m, positive along the upward normal) where it exceeds its "
+                         f"LoD95; grey: within it or none. {where}",
                 "stations": "Measured vs estimated displacement magnitude per station, with "
                             "the 1:1 line."}
     tmp = out.with_name(f".{folder.name}.{os.getpid()}.tmp")
@@ -379,7 +414,8 @@ def write_report(run_dir: str | os.PathLike, compare_dir: str | os.PathLike | No
     try:
         progress("figures", 0.2)
         figures = _plots(tmp, xy[keep], d[keep], level[keep],
-                         None if image is None else np.asarray(image)[keep], rows)
+                         None if image is None else np.asarray(image)[keep], rows,
+                         _trust_dims(cloud, keep))
         progress("html", 0.9)
         page = _page(run_dir, info, cloud, origin, figures, captions,
                      _stations_html(rows, compare, note) if rows else "")

@@ -13,9 +13,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..dimensions import (DVF_DESCRIPTIONS, UNCERTAINTY_DESCRIPTIONS, UNCERTAINTY_TYPES,
-                          dvf_dimensions, largest_sigma,
-                          uncertainty_dimensions)
+from ..dimensions import (
+    DVF_DESCRIPTIONS,
+    UNCERTAINTY_DESCRIPTIONS,
+    UNCERTAINTY_TYPES,
+    dvf_dimensions,
+    largest_sigma,
+    uncertainty_dimensions,
+)
 from ..io.las import LasStreamWriter
 from ..products.gis import DEFAULT_ARROWS, FieldLayers
 from ..resolution import mean_resolution, voxel_keys
@@ -23,16 +28,19 @@ from .tasks import TileTask, load_result, read_core
 
 #: Extra dimensions of displacements.laz beyond the contract's, with their types.
 EXTRA_DIMS = {"DVFPatch": np.int32, "DVFMADD": np.float32, "DVFResidual": np.float32,
-              "DVFInliers": np.float32, "DVFImage": np.uint8, "DVFTile": np.int32}
+              "DVFInliers": np.float32, "DVFImage": np.uint8, "DVFTile": np.int32,
+              "DVFConsistent": np.uint8}
 EXTRA_DESCRIPTIONS = {"DVFPatch": "patch id at the chosen level", "DVFMADD": "MADD (m)",
                       "DVFResidual": "ICP RMS residual (m)",
                       "DVFInliers": "share of patch fitting target",
                       "DVFImage": "1: motion anchored by image matches",
-                      "DVFTile": "tile index"}
+                      "DVFTile": "tile index",
+                      "DVFConsistent": "1: backward round trip closes"}
 #: displacements.gpkg's names of the extra dimensions.
 GPKG_COLUMNS = {"DVFPatch": "patch", "DVFMADD": "madd", "DVFResidual": "residual",
                 "DVFInliers": "inliers", "DVFImage": "image_anchored", "DVFTile": "tile",
                 "DVFLoD95": "lod95", "DVFSignificant": "significant",
+                "DVFConsistent": "consistent",
                 "DVFNormalDistance": "normal_distance", "DVFNormalLoD95": "normal_lod95"}
 _SOURCE_FIELDS = {"DVFPatch": "patch", "DVFMADD": "madd", "DVFResidual": "residual",
                   "DVFInliers": "inliers", "DVFImage": "image"}
@@ -106,8 +114,12 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
             extra = {name: data[f].astype(EXTRA_DIMS[name])
                      for name, f in _SOURCE_FIELDS.items()}
             extra["DVFTile"] = np.full(len(cloud), task.tile.index, np.int32)
+            if task.cfg.check == "backward":
+                extra["DVFConsistent"] = data.get("consistent", np.zeros(len(cloud), np.uint8))
             if writer is None:
                 types = {k2: v.dtype for k2, v in dims.items()} | UNCERTAINTY_TYPES | EXTRA_DIMS
+                if "DVFConsistent" not in extra:
+                    types.pop("DVFConsistent")
                 writer = stack.enter_context(LasStreamWriter(
                     out / "displacements.laz", cloud.subset(slice(0, 0)), types,
                     {**DVF_DESCRIPTIONS, **UNCERTAINTY_DESCRIPTIONS, **EXTRA_DESCRIPTIONS}))

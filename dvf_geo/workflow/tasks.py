@@ -21,7 +21,9 @@ import numpy as np
 
 from ..atomic import atomic_path
 from ..config import RunConfig
+from ..dimensions import full_covariance
 from ..engine import Imagery, estimate_tile
+from ..engine.uncertainty import round_trip
 from ..io import PointCloud
 from ..io.stream import EpochFile
 from ..timing import Timer
@@ -153,6 +155,9 @@ def run_task(task: TileTask, progress=None) -> dict:
                             progress or (lambda s, f: None), _imagery(task), task.mode,
                             core=core)
         data = {f: getattr(est, f)[core] for f in FIELDS}
+        if task.cfg.check == "backward":
+            with timer.stage("backward_check"):
+                data["consistent"] = _backward_check(task, src, tgt, core, est, progress)
         rec |= {"estimated": int((est.level[core] > 0).sum()), "resolution": est.resolution,
                 "stats": est.stats}
     rec["timings_s"] = timer.to_dict()
@@ -160,6 +165,20 @@ def run_task(task: TileTask, progress=None) -> dict:
     with atomic_path(task.result, suffix=".tmp.npz") as tmp:  # numpy keeps .npz as is
         np.savez(tmp, record=json.dumps(rec, default=float), **data)
     return rec
+
+
+def _backward_check(task: TileTask, src: PointCloud, tgt: PointCloud, core: np.ndarray,
+                    est, progress) -> np.ndarray:
+    """Estimate the tile target to source and test each core vector's round trip."""
+    imagery = _imagery(task)
+    if imagery is not None:
+        imagery = Imagery(imagery.target, imagery.source, imagery.matcher)
+    back = estimate_tile(tgt.xyz, src.xyz, task.cfg, tgt.grey, src.grey, None,
+                         progress or (lambda s, f: None), imagery, task.mode,
+                         origin=src.xyz.min(axis=0))
+    return round_trip(src.xyz[core], est.displacement[core], full_covariance(est.covariance[core]),
+                      tgt.xyz, back.displacement, full_covariance(back.covariance),
+                      2.0 * task.cfg.sampling.voxel_factor * est.resolution)
 
 
 def stored_record(task: TileTask) -> dict | None:
@@ -191,4 +210,4 @@ def load_result(task: TileTask, core_xyz: np.ndarray) -> dict[str, np.ndarray] |
         if str(data["checksum"]) != _checksum(core_xyz):
             raise RuntimeError(f"{task.result}: the stored result does not belong to the "
                                "points of its tile (inputs changed during the run?)")
-        return {f: data[f] for f in FIELDS}
+        return {f: data[f] for f in (*FIELDS, "consistent") if f in data.files}

@@ -13,6 +13,7 @@ from dvf_geo.engine.uncertainty import (
     calibrated,
     cylinder_distance,
     local_scatter,
+    round_trip,
 )
 
 
@@ -127,3 +128,15 @@ def test_cylinder_distance_of_a_plane_shifted_along_its_normal():
     assert (np.sqrt(var[inner]) < 0.02).all() and (var[inner] > 0).all()
     d, _ = cylinder_distance(xyz, nrm, which, cKDTree(xyz), cKDTree(tgt), tgt, nrm, 0.3, 0.1)
     assert np.isnan(d).all()          # the target beyond reach: no answer
+
+
+
+def test_round_trip_closes_for_a_consistent_pair_only():
+    pts = np.column_stack([np.arange(5.0), np.zeros(5), np.zeros(5)])
+    d = np.tile([0.0, 0.0, 0.5], (5, 1))
+    cov = np.tile(np.eye(3) * 1e-4, (5, 1, 1))
+    back_pts = pts + d
+    good = round_trip(pts, d, cov, back_pts, -d, cov, 0.2)
+    bad = round_trip(pts, d, cov, back_pts, -d + [0.1, 0, 0], cov, 0.2)
+    none = round_trip(pts, d, cov, back_pts + 5.0, -d, cov, 0.2)
+    assert good.tolist() == [1] * 5 and bad.tolist() == [0] * 5 and none.tolist() == [0] * 5

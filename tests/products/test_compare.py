@@ -215,6 +215,12 @@ BAD = {
                   r"duplicate station name\(s\): A \(rows 2, 4\)"),
     "ragged": (HEADER + "\nA,1,2,3,0,0\n", "row 2: 6 values, the header has 7"),
     "noname": (HEADER + "\n,1,2,3,0,0,0\n", "row 2: empty station name"),
+    "sigma_negative": (HEADER + ",sx,sy,sz\nA,1,2,3,0,0,0,0.01,-0.01,0.01\n",
+                       r"row 2 \(station 'A'\), column sy: '-0.01' is not a standard deviation"),
+    "sigma_text": (HEADER + ",sx,sy,sz\nA,1,2,3,0,0,0,0.01,0.01,x\n",
+                   r"row 2 \(station 'A'\), column sz: 'x' is not a finite number"),
+    "sigma_partial": (HEADER + ",sx,sy\nA,1,2,3,0,0,0,0.01,0.01\n",
+                      "the station sigmas need all of sx, sy, sz"),
 }
 
 
@@ -279,3 +285,29 @@ def test_cli_compare_table_and_one_line_errors(tmp_path):
     r = _invoke("compare", "--dvf", dvf, "--stations", st, "--out", tmp_path / "c",
                 "--overwrite", "-q")
     assert r.exit_code == 0 and r.output == ""
+
+
+def test_normalised_error_uses_both_covariances(tmp_path):
+    """A field with a covariance of 1 cm per axis: a station 3 cm off along x agrees at 95 %
+    only when its own sigma (here 2 cm per axis) is added."""
+    from dvf_geo.dimensions import uncertainty_dimensions
+
+    offsets = _grid()
+    n = len(offsets)
+    d = np.tile([0.10, 0.0, 0.0], (n, 1))
+    unc = uncertainty_dimensions(d, np.tile([1e-4, 0, 0, 1e-4, 0, 1e-4], (n, 1)),
+                                 np.tile([0.0, 0, 1], (n, 1)), d[:, 2], np.full(n, 1e-4))
+    path = tmp_path / "r" / "displacements.laz"
+    path.parent.mkdir()
+    write_dvf(path, PointCloud(LV95 + offsets, crs=CRS(2056)), d, np.ones(n, np.uint8), unc)
+    rows = [("A", *LV95, 0.13, 0.0, 0.0)]
+    plain = compare(path, _stations(tmp_path / "a.csv", rows), tmp_path / "a")
+    r = _row(plain, "A")
+    assert r["nn_mahalanobis"] == pytest.approx(3.0, rel=1e-6) and r["nn_rank"] == 3
+    assert r["nn_agree95"] == 0.0
+    sig = compare(path, _stations(tmp_path / "b.csv", [(*rows[0], 0.02, 0.02, 0.02)],
+                                  HEADER + ",sx,sy,sz"), tmp_path / "b")
+    r = _row(sig, "A")
+    assert r["nn_mahalanobis"] == pytest.approx(0.03 / np.sqrt(5e-4), rel=1e-6)
+    assert r["nn_agree95"] == 1.0 and r["sx"] == 0.02
+    assert sig["summary"]["agree95"] == {"tested": 1, "agree": 1}

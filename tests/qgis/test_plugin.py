@@ -217,6 +217,13 @@ def test_styles_applied(estimate):
         if details.name in ("dvf-geo displacements", "dvf-geo arrows"):
             layer = context.temporaryLayerStore().mapLayer(layer_id)
             assert layer.renderer().type() == "graduatedSymbol", details.name
+            assert layer.fields().indexOf("significant") >= 0, details.name
+            # vectors that are not significant are greyed out by a data-defined colour
+            sl = layer.renderer().ranges()[0].symbol().symbolLayer(0)
+            if sl.subSymbol() is not None:                  # the arrow's fill
+                sl = sl.subSymbol().symbolLayer(0)
+            prop = sl.dataDefinedProperties().property(sl.PropertyFillColor)
+            assert prop.isActive() and "significant" in prop.expressionString(), details.name
 
 
 def test_action_opens_estimate_dialog(plugin):

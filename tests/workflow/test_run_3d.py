@@ -134,3 +134,16 @@ def test_real_tls_scan_with_a_known_motion(tmp_path):
     # estimated on stable ground is right
     assert est_s.mean() > 0.3
     assert np.mean(err[stable][est_s] < res) > 0.6
+
+
+def test_backward_check_marks_the_round_trips(tiny_scene, tmp_path):
+    run(tiny_scene / "source.laz", tiny_scene / "target.laz", tmp_path / "b",
+        RunConfig(check="backward"))
+    cloud, d, level = read_dvf(tmp_path / "b" / "displacements.laz")
+    ok = cloud.dims["DVFConsistent"]
+    assert set(np.unique(ok)) <= {0, 1} and (ok[level == 0] == 0).all()
+    assert ok[level > 0].mean() > 0.8                 # most vectors close their round trip
+    report = evaluate(tmp_path / "b" / "displacements.laz", tiny_scene)
+    assert report["overall"]["check_marked_right"] < 0.2
+    rj = json.loads((tmp_path / "b" / "run.json").read_text())
+    assert rj["config"]["check"] == "backward" and "backward_check" in rj["timings_s"]
