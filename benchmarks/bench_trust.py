@@ -12,7 +12,7 @@ the uncertainty stage.
 Usage::
 
     python benchmarks/bench_trust.py --presets small --seeds 101 202 [--lone-star] \
-        [--fusion] [--out bench_trust]
+        [--fusion] [--check] [--out bench_trust]
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from dvf_geo.workflow.run import run
 
 COLUMNS = ("point_coverage", "accurate_coverage", "calibration", "confidently_wrong",
            "false_alarms", "detection", "normal_coverage", "normal_accurate",
-           "normal_calibration")
+           "normal_calibration", "check_caught", "check_marked_right")
 LONE_STAR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "lone-star" \
     / "lone-star.laz"
 
@@ -80,11 +80,17 @@ def table(title: str, rows: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
-def bench(scene: Path, out: Path, fusion: bool, max_displacement: float) -> dict[str, dict]:
+def bench(scene: Path, out: Path, fusion: bool, max_displacement: float,
+          check: bool = False) -> dict[str, dict]:
     rows, info = {}, {}
     cfg = load_config(None, max_displacement=max_displacement, mode="3d")
     info["dvf 3d"] = run(scene / "source.laz", scene / "target.laz", out / "dvf3d", cfg,
                          overwrite=True, log=lambda m: None)
+    if check:
+        cfg = load_config(None, max_displacement=max_displacement, mode="3d", check="backward")
+        info["dvf 3d, backward check"] = run(scene / "source.laz", scene / "target.laz",
+                                             out / "check", cfg, overwrite=True,
+                                             log=lambda m: None)
     if fusion:
         images = {f"{e}_{k}": scene / ("images" if k == "images" else "cameras") / e
                   for e in ("source", "target") for k in ("images", "cameras")}
@@ -94,11 +100,13 @@ def bench(scene: Path, out: Path, fusion: bool, max_displacement: float) -> dict
     mcfg = m3c2_config(scene, max_displacement)
     info["m3c2"] = run(scene / "source.laz", scene / "target.laz", out / "m3c2", mcfg,
                        method="m3c2", overwrite=True, log=lambda m: None)
-    folders = {"dvf 3d": "dvf3d", "dvf fusion": "fusion", "m3c2": "m3c2"}
+    folders = {"dvf 3d": "dvf3d", "dvf 3d, backward check": "check", "dvf fusion": "fusion",
+               "m3c2": "m3c2"}
     for name, i in info.items():
         rows[name] = evaluate(out / folders[name] / "displacements.laz", scene)
         t = i["timings_s"]
         rows[name]["time"] = {"total_s": t["total"], "uncertainty_s": t.get("uncertainty"),
+                              "check_s": t.get("backward_check"),
                               "m3c2_radii": (mcfg.m3c2.normal_radius, mcfg.m3c2.cyl_radius)
                               if name == "m3c2" else None}
     return rows
@@ -110,6 +118,7 @@ def main() -> None:
     ap.add_argument("--seeds", nargs="*", type=int, default=[101, 202])
     ap.add_argument("--lone-star", action="store_true")
     ap.add_argument("--fusion", action="store_true")
+    ap.add_argument("--check", action="store_true", help="Also run dvf 3d --check backward.")
     ap.add_argument("--out", type=Path, default=Path("bench_trust"))
     a = ap.parse_args()
     scenes = []
@@ -123,13 +132,14 @@ def main() -> None:
         scenes.append(("lone-star split", lone_star_scene(a.out / "lone-star" / "scene"),
                        False, 2.0))
     for name, scene, fusion, maxd in scenes:
-        rows = bench(scene, a.out / name, fusion, maxd)
+        rows = bench(scene, a.out / name, fusion, maxd, a.check)
         print(table(name, rows))
         print()
         for run_name, r in rows.items():
             t = r["time"]
             print(f"- {run_name}: total {t['total_s']:.1f} s, uncertainty stage "
                   f"{t['uncertainty_s'] or 0:.1f} s"
+                  + (f", backward check {t['check_s']:.1f} s" if t["check_s"] else "")
                   + (f"; M3C2 normal radius {t['m3c2_radii'][0]:.2f} m, cylinder radius "
                      f"{t['m3c2_radii'][1]:.2f} m" if t["m3c2_radii"] else ""))
         print(flush=True)

@@ -103,12 +103,15 @@ def test_nan_coordinates_and_empty_cloud(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-def test_bad_config_file(tiny_scene, tmp_path):
+@pytest.mark.parametrize("text, needle", [("[fine]\nicp = 'sideways'\n", "point_to_plane"),
+                                         ("registration_error = -1\n", "registration_error"),
+                                         ("check = 'forward'\n", "check must be backward")])
+def test_bad_config_file(tiny_scene, tmp_path, text, needle):
     cfg = tmp_path / "bad.toml"
-    cfg.write_text("[fine]\nicp = 'sideways'\n")
+    cfg.write_text(text)
     r = _invoke("run", "--source", tiny_scene / "source.laz", "--target",
                 tiny_scene / "target.laz", "--out", tmp_path / "o", "--config", cfg)
-    _one_line_error(r, cfg, "point_to_plane")
+    _one_line_error(r, cfg, needle)
 
 
 def test_bad_camera_model_via_evaluate_truth_dir(tmp_path):
@@ -145,10 +148,3 @@ def test_bad_registration_error(tiny_scene, tmp_path, value, needle):
     assert r.exit_code == 2 and "--registration-error" in r.output and needle in r.output
     assert "Traceback" not in r.output and not (tmp_path / "o").exists()
 
-
-def test_bad_registration_error_in_a_config_file(tiny_scene, tmp_path):
-    cfg = tmp_path / "c.toml"
-    cfg.write_text("registration_error = -1\n")
-    r = _invoke("run", "--source", tiny_scene / "source.laz", "--target",
-                tiny_scene / "target.laz", "--out", tmp_path / "o", "--config", cfg)
-    _one_line_error(r, cfg, "registration_error")

@@ -62,3 +62,39 @@ def test_match_points_tolerance():
     ref = np.array([[2.6e6, 1.2e6, 500.0], [2.6e6 + 1, 1.2e6, 500.0]])
     q = np.array([[2.6e6 + 1.00005, 1.2e6, 500.0], [2.6e6 + 0.5, 1.2e6, 500.0]])
     np.testing.assert_array_equal(match_points(ref, q, 1e-4), [1, -1])
+
+
+def test_trust_scores_of_known_errors(tiny_scene, tmp_path):
+    """The truth plus an error of 1 sigma (0.01 m along x) with a covariance of 1 cm per axis:
+    every vector lies inside its 95 % region; with 0.04 m (4 sigma) none does."""
+    from click.testing import CliRunner
+
+    from dvf_geo.cli import main
+    from dvf_geo.dimensions import uncertainty_dimensions
+
+    src = read_points(tiny_scene / "source.laz")
+    _, truth, _ = read_dvf(tiny_scene / "truth.laz")
+    n = len(src)
+    cov6 = np.tile([1e-4, 0, 0, 1e-4, 0, 1e-4], (n, 1))
+    normal = np.tile([0.0, 0.0, 1.0], (n, 1))
+    scores = {}
+    for err in (0.01, 0.04):
+        d = truth + [err, 0.0, 0.0]
+        unc = uncertainty_dimensions(d, cov6, normal, d[:, 2], np.full(n, 1e-4))
+        path = tmp_path / f"{err}.laz"
+        write_dvf(path, src, d, np.ones(n, np.uint8), unc)
+        scores[err] = evaluate(path, tiny_scene)
+    assert scores[0.01]["overall"]["calibration"] == 1.0
+    assert scores[0.04]["overall"]["calibration"] == 0.0
+    assert scores[0.01]["overall"]["normal_calibration"] == 1.0       # no error along z
+    assert scores[0.01]["regions"]["stable"]["false_alarms"] == 0.0   # 1 sigma: not significant
+    assert scores[0.04]["regions"]["stable"]["false_alarms"] == 1.0
+    curve = scores[0.01]["calibration_curve"]
+    assert curve["nominal"][-1] == 0.99 and curve["vectors"][-1] == 1.0
+    r = CliRunner().invoke(main, ["evaluate", "--dvf", str(tmp_path / "0.01.laz"), "--truth",
+                                  str(tiny_scene), "--plot", str(tmp_path / "cal.png")])
+    assert r.exit_code == 0 and (tmp_path / "cal.png").read_bytes()[:4] == b"\x89PNG"
+    r = CliRunner().invoke(main, ["evaluate", "--dvf", str(tiny_scene / "truth.laz"),
+                                  "--truth", str(tiny_scene), "--plot", str(tmp_path / "x.png")])
+    assert r.exit_code != 0 and "no uncertainty dimensions" in r.output
+    assert not (tmp_path / "x.png").exists()
