@@ -2,7 +2,8 @@
 
 Scenes: simulated presets and seeds (held out from the uncertainty model's constants, which
 were chosen on small-3 and small-7), and the lone-star real scan split into two samplings
-with a 4 m disc shifted by (0.30, -0.20, 0.05) m (real geometry, known truth). Each scene is
+with a 4 m disc shifted by (0.30, -0.20, 0.05) m (real geometry, known truth), and a smooth
+terrain of 2 m facets with one part shifted 0.37 m (``--smooth``). Each scene is
 run with ``dvf`` (3d mode, optionally fusion) and with ``m3c2`` at the parameters a user would
 pick for its spacing: normal radius 10 and cylinder radius 5 mean scan resolutions (1 m and
 0.5 m at decimetre spacing), half-length the maximum displacement. Prints Markdown tables of
@@ -12,7 +13,7 @@ the uncertainty stage.
 Usage::
 
     python benchmarks/bench_trust.py --presets small --seeds 101 202 [--lone-star] \
-        [--fusion] [--check] [--out bench_trust]
+        [--smooth] [--fusion] [--check] [--out bench_trust]
 """
 
 from __future__ import annotations
@@ -59,6 +60,43 @@ def lone_star_scene(out: Path) -> Path:
     dims["Region"] = moving.astype(np.uint8)
     write_points(out / "truth.laz", PointCloud(src.xyz, crs=src.crs), dims)
     (out / "scene.json").write_text(json.dumps({"regions": {"0": "stable", "1": "moved disc"}}))
+    return out
+
+
+def smooth_terrain_scene(out: Path, seed: int = 0) -> Path:
+    """A geometry-poor scene: two independent samplings (5 mm noise) of a smooth terrain of
+    2 m triangular facets (60 m x 60 m, heights varying 0.3 m about a 10 % slope), the part
+    beyond x = 35 m shifted by (0.30, 0.20, -0.08) m (0.37 m)."""
+    rng = np.random.default_rng(seed)
+    step, size = 2.0, 60.0
+    g = np.arange(0.0, size + step, step)
+    heights = 0.1 * g[:, None] + rng.normal(0.0, 0.3, (len(g), len(g)))
+
+    def terrain(xy):                      # piecewise-linear on the grid's triangles
+        i = np.clip((xy / step).astype(int), 0, len(g) - 2)
+        f = xy / step - i
+        h00, h10 = heights[i[:, 0], i[:, 1]], heights[i[:, 0] + 1, i[:, 1]]
+        h01, h11 = heights[i[:, 0], i[:, 1] + 1], heights[i[:, 0] + 1, i[:, 1] + 1]
+        upper = f[:, 0] + f[:, 1] > 1
+        return np.where(upper, h11 + (1 - f[:, 0]) * (h01 - h11) + (1 - f[:, 1]) * (h10 - h11),
+                        h00 + f[:, 0] * (h10 - h00) + f[:, 1] * (h01 - h00))
+
+    shift = np.array([0.30, 0.20, -0.08])
+    clouds = []
+    for k in range(2):
+        xy = rng.uniform(0.0, size, (250_000, 2))
+        xyz = np.column_stack([xy, terrain(xy) + rng.normal(0.0, 0.005, len(xy))])
+        if k == 1:
+            xyz[xy[:, 0] > 35.0] += shift     # the part beyond x = 35 m moved
+        clouds.append(PointCloud(xyz + [2_600_000.0, 1_200_000.0, 500.0]))
+    out.mkdir(parents=True, exist_ok=True)
+    write_points(out / "source.laz", clouds[0])
+    write_points(out / "target.laz", clouds[1])
+    moving = clouds[0].xyz[:, 0] - 2_600_000.0 > 35.0
+    dims = dvf_dimensions(np.where(moving[:, None], shift, 0.0), np.ones(len(moving), np.uint8))
+    dims["Region"] = moving.astype(np.uint8)
+    write_points(out / "truth.laz", PointCloud(clouds[0].xyz), dims)
+    (out / "scene.json").write_text(json.dumps({"regions": {"0": "stable", "1": "moved part"}}))
     return out
 
 
@@ -117,6 +155,7 @@ def main() -> None:
     ap.add_argument("--presets", nargs="*", default=["small"])
     ap.add_argument("--seeds", nargs="*", type=int, default=[101, 202])
     ap.add_argument("--lone-star", action="store_true")
+    ap.add_argument("--smooth", action="store_true", help="Also the smooth-terrain scene.")
     ap.add_argument("--fusion", action="store_true")
     ap.add_argument("--check", action="store_true", help="Also run dvf 3d --check backward.")
     ap.add_argument("--out", type=Path, default=Path("bench_trust"))
@@ -128,6 +167,9 @@ def main() -> None:
             if not (scene / "truth.laz").exists():
                 simulate(scene, preset, seed, overwrite=True, images=a.fusion)
             scenes.append((f"{preset}-{seed}", scene, a.fusion, 10.0))
+    if a.smooth:
+        scenes.append(("smooth terrain", smooth_terrain_scene(a.out / "smooth" / "scene"),
+                       False, 2.0))
     if a.lone_star:
         scenes.append(("lone-star split", lone_star_scene(a.out / "lone-star" / "scene"),
                        False, 2.0))

@@ -219,9 +219,13 @@ def test_styles_applied(estimate):
             assert layer.renderer().type() == "graduatedSymbol", details.name
             assert layer.fields().indexOf("significant") >= 0, details.name
             # vectors that are not significant are greyed out by a data-defined colour
-            sl = layer.renderer().ranges()[0].symbol().symbolLayer(0)
-            if sl.subSymbol() is not None:                  # the arrow's fill
-                sl = sl.subSymbol().symbolLayer(0)
+            renderer = layer.renderer()
+            ranges = renderer.ranges()          # held: the symbols belong to these copies
+            symbol = ranges[0].symbol()
+            sl = symbol.symbolLayer(0)
+            sub = sl.subSymbol()                # the arrow's fill
+            if sub is not None:
+                sl = sub.symbolLayer(0)
             prop = sl.dataDefinedProperties().property(sl.PropertyFillColor)
             assert prop.isActive() and "significant" in prop.expressionString(), details.name
 

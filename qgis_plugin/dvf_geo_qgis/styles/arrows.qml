@@ -1,5 +1,5 @@
 <!DOCTYPE qgis PUBLIC 'http://mrcc.com/qgis.dtd' 'SYSTEM'>
-<!-- dvf-geo: displacement arrows coloured by displacement magnitude (m), fixed classes. -->
+<!-- dvf-geo: displacement arrows coloured by displacement magnitude (m), fixed classes; vectors not significant at 95 % (significant = 0) greyed out. -->
 <qgis version="3.28.0-Firenze" styleCategories="Symbology">
   <renderer-v2 type="graduatedSymbol" attr="magnitude" graduatedMethod="GraduatedColor" symbollevels="0" enableorderby="0" forceraster="0" referencescale="-1">
     <ranges>
@@ -40,6 +40,19 @@
                 <Option type="QString" name="outline_style" value="no"/>
                 <Option type="QString" name="style" value="solid"/>
               </Option>
+              <data_defined_properties>
+                <Option type="Map">
+                  <Option type="QString" name="name" value=""/>
+                  <Option type="Map" name="properties">
+                    <Option type="Map" name="fillColor">
+                      <Option type="bool" name="active" value="true"/>
+                      <Option type="QString" name="expression" value="if(&quot;significant&quot; = 0, '200,200,200,140', NULL)"/>
+                      <Option type="int" name="type" value="3"/>
+                    </Option>
+                  </Option>
+                  <Option type="QString" name="type" value="collection"/>
+                </Option>
+              </data_defined_properties>
             </layer>
           </symbol>
         </layer>
@@ -70,6 +83,19 @@
                 <Option type="QString" name="outline_style" value="no"/>
                 <Option type="QString" name="style" value="solid"/>
               </Option>
+              <data_defined_properties>
+                <Option type="Map">
+                  <Option type="QString" name="name" value=""/>
+                  <Option type="Map" name="properties">
+                    <Option type="Map" name="fillColor">
+                      <Option type="bool" name="active" value="true"/>
+                      <Option type="QString" name="expression" value="if(&quot;significant&quot; = 0, '200,200,200,140', NULL)"/>
+                      <Option type="int" name="type" value="3"/>
+                    </Option>
+                  </Option>
+                  <Option type="QString" name="type" value="collection"/>
+                </Option>
+              </data_defined_properties>
             </layer>
           </symbol>
         </layer>
@@ -100,6 +126,19 @@
                 <Option type="QString" name="outline_style" value="no"/>
                 <Option type="QString" name="style" value="solid"/>
               </Option>
+              <data_defined_properties>
+                <Option type="Map">
+                  <Option type="QString" name="name" value=""/>
+                  <Option type="Map" name="properties">
+                    <Option type="Map" name="fillColor">
+                      <Option type="bool" name="active" value="true"/>
+                      <Option type="QString" name="expression" value="if(&quot;significant&quot; = 0, '200,200,200,140', NULL)"/>
+                      <Option type="int" name="type" value="3"/>
+                    </Option>
+                  </Option>
+                  <Option type="QString" name="type" value="collection"/>
+                </Option>
+              </data_defined_properties>
             </layer>
           </symbol>
         </layer>
@@ -130,6 +169,19 @@
                 <Option type="QString" name="outline_style" value="no"/>
                 <Option type="QString" name="style" value="solid"/>
               </Option>
+              <data_defined_properties>
+                <Option type="Map">
+                  <Option type="QString" name="name" value=""/>
+                  <Option type="Map" name="properties">
+                    <Option type="Map" name="fillColor">
+                      <Option type="bool" name="active" value="true"/>
+                      <Option type="QString" name="expression" value="if(&quot;significant&quot; = 0, '200,200,200,140', NULL)"/>
+                      <Option type="int" name="type" value="3"/>
+                    </Option>
+                  </Option>
+                  <Option type="QString" name="type" value="collection"/>
+                </Option>
+              </data_defined_properties>
             </layer>
           </symbol>
         </layer>
@@ -160,6 +212,19 @@
                 <Option type="QString" name="outline_style" value="no"/>
                 <Option type="QString" name="style" value="solid"/>
               </Option>
+              <data_defined_properties>
+                <Option type="Map">
+                  <Option type="QString" name="name" value=""/>
+                  <Option type="Map" name="properties">
+                    <Option type="Map" name="fillColor">
+                      <Option type="bool" name="active" value="true"/>
+                      <Option type="QString" name="expression" value="if(&quot;significant&quot; = 0, '200,200,200,140', NULL)"/>
+                      <Option type="int" name="type" value="3"/>
+                    </Option>
+                  </Option>
+                  <Option type="QString" name="type" value="collection"/>
+                </Option>
+              </data_defined_properties>
             </layer>
           </symbol>
         </layer>
@@ -190,6 +255,19 @@
                 <Option type="QString" name="outline_style" value="no"/>
                 <Option type="QString" name="style" value="solid"/>
               </Option>
+              <data_defined_properties>
+                <Option type="Map">
+                  <Option type="QString" name="name" value=""/>
+                  <Option type="Map" name="properties">
+                    <Option type="Map" name="fillColor">
+                      <Option type="bool" name="active" value="true"/>
+                      <Option type="QString" name="expression" value="if(&quot;significant&quot; = 0, '200,200,200,140', NULL)"/>
+                      <Option type="int" name="type" value="3"/>
+                    </Option>
+                  </Option>
+                  <Option type="QString" name="type" value="collection"/>
+                </Option>
+              </data_defined_properties>
             </layer>
           </symbol>
         </layer>
@@ -220,6 +298,19 @@
                 <Option type="QString" name="outline_style" value="no"/>
                 <Option type="QString" name="style" value="solid"/>
               </Option>
+              <data_defined_properties>
+                <Option type="Map">
+                  <Option type="QString" name="name" value=""/>
+                  <Option type="Map" name="properties">
+                    <Option type="Map" name="fillColor">
+                      <Option type="bool" name="active" value="true"/>
+                      <Option type="QString" name="expression" value="if(&quot;significant&quot; = 0, '200,200,200,140', NULL)"/>
+                      <Option type="int" name="type" value="3"/>
+                    </Option>
+                  </Option>
+                  <Option type="QString" name="type" value="collection"/>
+                </Option>
+              </data_defined_properties>
             </layer>
           </symbol>
         </layer>
@@ -250,6 +341,19 @@
                 <Option type="QString" name="outline_style" value="no"/>
                 <Option type="QString" name="style" value="solid"/>
               </Option>
+              <data_defined_properties>
+                <Option type="Map">
+                  <Option type="QString" name="name" value=""/>
+                  <Option type="Map" name="properties">
+                    <Option type="Map" name="fillColor">
+                      <Option type="bool" name="active" value="true"/>
+                      <Option type="QString" name="expression" value="if(&quot;significant&quot; = 0, '200,200,200,140', NULL)"/>
+                      <Option type="int" name="type" value="3"/>
+                    </Option>
+                  </Option>
+                  <Option type="QString" name="type" value="collection"/>
+                </Option>
+              </data_defined_properties>
             </layer>
           </symbol>
         </layer>
@@ -280,6 +384,19 @@
                 <Option type="QString" name="outline_style" value="no"/>
                 <Option type="QString" name="style" value="solid"/>
               </Option>
+              <data_defined_properties>
+                <Option type="Map">
+                  <Option type="QString" name="name" value=""/>
+                  <Option type="Map" name="properties">
+                    <Option type="Map" name="fillColor">
+                      <Option type="bool" name="active" value="true"/>
+                      <Option type="QString" name="expression" value="if(&quot;significant&quot; = 0, '200,200,200,140', NULL)"/>
+                      <Option type="int" name="type" value="3"/>
+                    </Option>
+                  </Option>
+                  <Option type="QString" name="type" value="collection"/>
+                </Option>
+              </data_defined_properties>
             </layer>
           </symbol>
         </layer>
@@ -312,6 +429,19 @@
                 <Option type="QString" name="outline_style" value="no"/>
                 <Option type="QString" name="style" value="solid"/>
               </Option>
+              <data_defined_properties>
+                <Option type="Map">
+                  <Option type="QString" name="name" value=""/>
+                  <Option type="Map" name="properties">
+                    <Option type="Map" name="fillColor">
+                      <Option type="bool" name="active" value="true"/>
+                      <Option type="QString" name="expression" value="if(&quot;significant&quot; = 0, '200,200,200,140', NULL)"/>
+                      <Option type="int" name="type" value="3"/>
+                    </Option>
+                  </Option>
+                  <Option type="QString" name="type" value="collection"/>
+                </Option>
+              </data_defined_properties>
             </layer>
           </symbol>
         </layer>
