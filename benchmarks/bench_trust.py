@@ -65,12 +65,12 @@ def lone_star_scene(out: Path) -> Path:
 
 def smooth_terrain_scene(out: Path, seed: int = 0) -> Path:
     """A geometry-poor scene: two independent samplings (5 mm noise) of a smooth terrain of
-    2 m triangular facets (60 m x 60 m, heights varying 0.3 m about a 10 % slope), the part
+    2 m triangular facets (60 m x 60 m, heights varying 0.1 m about a 10 % slope), the part
     beyond x = 35 m shifted by (0.30, 0.20, -0.08) m (0.37 m)."""
     rng = np.random.default_rng(seed)
     step, size = 2.0, 60.0
     g = np.arange(0.0, size + step, step)
-    heights = 0.1 * g[:, None] + rng.normal(0.0, 0.3, (len(g), len(g)))
+    heights = 0.1 * g[:, None] + rng.normal(0.0, 0.1, (len(g), len(g)))
 
     def terrain(xy):                      # piecewise-linear on the grid's triangles
         i = np.clip((xy / step).astype(int), 0, len(g) - 2)
@@ -156,6 +156,8 @@ def main() -> None:
     ap.add_argument("--seeds", nargs="*", type=int, default=[101, 202])
     ap.add_argument("--lone-star", action="store_true")
     ap.add_argument("--smooth", action="store_true", help="Also the smooth-terrain scene.")
+    ap.add_argument("--smooth-seeds", nargs="*", type=int, default=[1],
+                    help="Its seeds (0 was used to develop the normal distance's LoD).")
     ap.add_argument("--fusion", action="store_true")
     ap.add_argument("--check", action="store_true", help="Also run dvf 3d --check backward.")
     ap.add_argument("--out", type=Path, default=Path("bench_trust"))
@@ -167,9 +169,9 @@ def main() -> None:
             if not (scene / "truth.laz").exists():
                 simulate(scene, preset, seed, overwrite=True, images=a.fusion)
             scenes.append((f"{preset}-{seed}", scene, a.fusion, 10.0))
-    if a.smooth:
-        scenes.append(("smooth terrain", smooth_terrain_scene(a.out / "smooth" / "scene"),
-                       False, 2.0))
+    for seed in a.smooth_seeds if a.smooth else []:
+        scenes.append((f"smooth terrain {seed}",
+                       smooth_terrain_scene(a.out / f"smooth-{seed}" / "scene", seed), False, 2.0))
     if a.lone_star:
         scenes.append(("lone-star split", lone_star_scene(a.out / "lone-star" / "scene"),
                        False, 2.0))

@@ -178,15 +178,22 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
     sd = np.where(mc.group >= 0, mc.residual_sd[np.maximum(mc.group, 0)], np.nan)
     full = calibrated(full, scatter[pv], sd[pv], disp)
     cov = full[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]]
-    free = np.flatnonzero(chosen_v == 0)
+    normal = src.normals[pv]
+    # the vector's normal component where the vector determines it (within a voxel), else
+    # the M3C2-like cylinder: a vector free along the surface says little about the normal
+    # of a point whose normal leans into the free directions
+    nvar = np.full(len(pv), np.nan)
+    nvar[has] = np.einsum("ni,nij,nj->n", normal[has], full[has], normal[has])
+    use_vector = has & (nvar <= v * v)
+    cyl = np.zeros(len(chosen_v), bool)
+    cyl[pv[~use_vector]] = True
+    free = np.flatnonzero(cyl)
     cd, cv = cylinder_distance(src.ds.xyz, src.normals, free, cKDTree(src.ds.xyz), tree,
                                tgt.ds.xyz, tgt.normals, v, cfg.max_displacement)
     vd, vv = np.full(len(chosen_v), np.nan), np.full(len(chosen_v), np.nan)
     vd[free], vv[free] = cd, cv
-    normal = src.normals[pv]
-    nd, nvar = vd[pv], vv[pv]
-    nd[has] = np.einsum("ij,ij->i", disp[has], normal[has])
-    nvar[has] = np.einsum("ni,nij,nj->n", normal[has], full[has], normal[has])
+    nd = np.where(use_vector, np.einsum("ij,ij->i", np.nan_to_num(disp), normal), vd[pv])
+    nvar = np.where(use_vector, nvar, vv[pv])
     stats["uncertainty"] = {"motions": int(len(mc.ids)),
                             "inflation_median": float(np.median(mc.inflation))
                             if len(mc.ids) else None,

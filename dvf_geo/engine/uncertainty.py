@@ -40,7 +40,7 @@ INFLATION, RESIDUAL_FLOOR, RELATIVE_ERROR = 1.0, 1.5, 0.02
 LOCAL_MIN_SCATTER = 0.002
 #: Cylinder of the M3C2-like normal distance, in voxels: radius and half-length.
 CYLINDER_RADIUS, CYLINDER_HALF_LENGTH = 2.5, 5.0
-_CYLINDER_VOXELS = 48          # nearest voxels searched for each cylinder
+_CYLINDER_VOXELS = 32          # nearest voxels searched for each cylinder
 _MIN_CYLINDER_VOXELS = 2
 
 
@@ -189,6 +189,37 @@ def calibrated(cov: np.ndarray, scatter: np.ndarray, residual_sd: np.ndarray,
     return out
 
 
+def _cylinder_side(x: np.ndarray, axes: np.ndarray, shift: np.ndarray, tree: cKDTree,
+                   pts: np.ndarray, r: float, h: float, chunk: int = 32_768):
+    """One side of the cylinders about ``x`` along ``axes[:, 0]`` (centred ``shift`` along
+    it): the voxels' mean position along the axis, the variance of that mean, their count
+    and the side's slope along the two tangents ``axes[:, 1:]``."""
+    mean, var, cnt = np.full(len(x), np.nan), np.full(len(x), np.nan), np.zeros(len(x), int)
+    slope = np.full((len(x), 2), np.nan)
+    k = min(_CYLINDER_VOXELS, len(pts))
+    for s in range(0, len(x), chunk):
+        sl = slice(s, s + chunk)
+        c = x[sl] + shift[sl, None] * axes[sl, 0].astype(np.float64)
+        dd, idx = tree.query(c, k=k, distance_upper_bound=np.hypot(r, h), workers=-1)
+        dd, idx = dd.reshape(len(c), -1), idx.reshape(len(c), -1)
+        found = np.isfinite(dd)
+        rel = (pts[np.where(found, idx, 0)] - x[sl, None, :]).astype(np.float32)
+        local = np.einsum("nkj,naj->nka", rel, axes[sl])    # along, tangent 1, tangent 2
+        along = local[:, :, 0]
+        inside = found & (local[:, :, 1] ** 2 + local[:, :, 2] ** 2 <= r * r) \
+            & (np.abs(along - shift[sl, None]) <= h)
+        n_in = inside.sum(1)
+        w = inside.astype(np.float32)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            centre = np.einsum("nk,nka->na", w, local) / n_in[:, None]
+            dev = (local - centre[:, None, :]) * w[:, :, None]
+            mean[sl], cnt[sl] = centre[:, 0], n_in
+            var[sl] = np.sum(dev[:, :, 0] ** 2, axis=1) / (n_in - 1) / n_in
+            slope[sl] = np.einsum("nk,nka->na", dev[:, :, 0], dev[:, :, 1:]) \
+                / np.sum(dev[:, :, 1:] ** 2, axis=1)
+    return mean, var, cnt, slope
+
+
 def cylinder_distance(xyz: np.ndarray, normals: np.ndarray, which: np.ndarray,
                       src_tree: cKDTree, tree: cKDTree, tgt: np.ndarray,
                       tgt_normals: np.ndarray, voxel: float, reach: float,
@@ -199,7 +230,8 @@ def cylinder_distance(xyz: np.ndarray, normals: np.ndarray, which: np.ndarray,
     :data:`CYLINDER_HALF_LENGTH`) is centred at the voxel on the source side and on the
     target surface nearest along the normal (found from the nearest target voxel within
     ``reach``); the distance is the difference of the mean positions along the normal of
-    both sides' voxels in it, its variance the sum of both means' variances. Where a
+    both sides' voxels in it, its variance the sum of both means' variances and of the
+    spread that the two sides' difference in tilt makes across the cylinder. Where a
     side has fewer than 2 voxels in it, a cylinder twice as wide and long is tried
     (``widen``); NaN where the target is out of reach or that fails too.
     """
@@ -219,27 +251,19 @@ def cylinder_distance(xyz: np.ndarray, normals: np.ndarray, which: np.ndarray,
                   np.einsum("ij,ij->i", off, n))
     s0 = np.clip(s0, -reach, reach)
     r, h = CYLINDER_RADIUS * voxel, CYLINDER_HALF_LENGTH * voxel
-    k = _CYLINDER_VOXELS
-    sides = []
-    for centre_shift, kd, pts in ((np.zeros(len(x)), src_tree, xyz), (s0, tree, tgt)):
-        c = x + centre_shift[:, None] * n
-        dd, idx = kd.query(c, k=min(k, len(pts)), distance_upper_bound=np.hypot(r, h),
-                           workers=-1)
-        dd, idx = dd.reshape(len(x), -1), idx.reshape(len(x), -1)
-        found = np.isfinite(dd)
-        rel = pts[np.where(found, idx, 0)] - x[:, None, :]
-        along = np.einsum("nkj,nj->nk", rel, n)
-        across2 = np.sum(rel * rel, axis=2) - along ** 2
-        inside = found & (across2 <= r * r) & (np.abs(along - centre_shift[:, None]) <= h)
-        cnt = inside.sum(1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            mean = np.where(inside, along, 0.0).sum(1) / cnt
-            sd2 = np.where(inside, (along - mean[:, None]) ** 2, 0.0).sum(1) / (cnt - 1)
-            sides.append((mean, sd2 / cnt, cnt))
-    (ms, vs, cs), (mt, vt, ct) = sides
+    helper = np.where(np.abs(n[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+    t1 = np.cross(n, helper)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    axes = np.stack([n, t1, np.cross(n, t1)], axis=1).astype(np.float32)   # (n, 3, 3)
+    sides = [_cylinder_side(x, axes, np.zeros(len(x)), src_tree, xyz, r, h),
+             _cylinder_side(x, axes, s0, tree, tgt, r, h)]
+    (ms, vs, cs, gs), (mt, vt, ct, gt) = sides
     ok = reached & (cs >= _MIN_CYLINDER_VOXELS) & (ct >= _MIN_CYLINDER_VOXELS)
+    # surfaces that are not parallel within the cylinder are apart by different amounts
+    # across it: their tilt difference over the radius counts as a uniform error
+    shape = np.nan_to_num(np.sum((gt - gs) ** 2, axis=1)) * r * r / 3.0
     dist[ok] = (mt - ms)[ok]
-    var[ok] = (vs + vt)[ok]
+    var[ok] = (vs + vt + shape)[ok]
     redo = np.flatnonzero(reached & ~ok)
     if widen and len(redo):
         dist[redo], var[redo] = cylinder_distance(xyz, normals, which[redo], src_tree, tree, tgt,
