@@ -122,7 +122,7 @@ def _trust(fig, axes, xy, trust: dict[str, np.ndarray]) -> None:
            aspect="equal")
     ax.legend(loc="upper right", fontsize=7, markerscale=6)
     detected = np.where(np.abs(nd) > lod, nd, np.nan)
-    top = float(np.nanpercentile(np.abs(detected), 99)) if np.isfinite(detected).any() else 1.0
+    top = float(np.nanpercentile(np.abs(detected), 90)) if np.isfinite(detected).any() else 1.0
     _map(fig, bx, xy, detected, "Normal distance beyond its LoD95", "normal distance (m)",
          extend="both", cmap="RdBu_r", vmin=-max(top, 1e-6), vmax=max(top, 1e-6))
 
@@ -405,7 +405,8 @@ def write_report(run_dir: str | os.PathLike, compare_dir: str | os.PathLike | No
                 "trust": f"Left: vectors significant at 95 % (dᵀΣ⁺d > χ²_r over their "
                          f"determined directions). Right: the displacement along the surface "
                          f"normal (m, positive along the upward normal) where it exceeds its "
-                         f"LoD95; grey: within it or none. {where}",
+                         f"LoD95 (colours end at the 90th percentile); grey: within it or none. "
+                         f"{where}",
                 "stations": "Measured vs estimated displacement magnitude per station, with "
                             "the 1:1 line."}
     tmp = out.with_name(f".{folder.name}.{os.getpid()}.tmp")
