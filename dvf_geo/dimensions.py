@@ -64,6 +64,12 @@ def full_covariance(cov6: np.ndarray) -> np.ndarray:
     return out
 
 
+def packed_covariance(cov: np.ndarray) -> np.ndarray:
+    """(N, 6) entries xx, xy, xz, yy, yz, zz of (N, 3, 3) covariances (as stored)."""
+    rows, cols = zip(*_PAIRS)
+    return cov[:, list(rows), list(cols)]
+
+
 def largest_sigma(dims: dict[str, np.ndarray]) -> np.ndarray:
     """The largest 1σ axis (m) of each vector's covariance in ``dims`` (NaN: no vector)."""
     cov = full_covariance(np.column_stack([dims[n] for n in COVARIANCE_NAMES]))
@@ -126,7 +132,7 @@ def uncertainty_dimensions(displacement: np.ndarray, cov6: np.ndarray, normal: n
     cov6 = np.where(np.isfinite(d).all(axis=1)[:, None], cov6, np.nan)
     cov = full_covariance(cov6) + reg2 * np.eye(3)
     rank, lod, sig = significance(d, cov)
-    out = {name: cov[:, i, j] for name, (i, j) in zip(COVARIANCE_NAMES, _PAIRS)}
+    out = dict(zip(COVARIANCE_NAMES, packed_covariance(cov).T))
     nd = np.asarray(normal_distance, np.float64)
     nlod = 1.96 * np.sqrt(np.asarray(normal_variance, np.float64) + reg2)
     out |= {"DVFRank": rank, "DVFLoD95": lod, "DVFSignificant": sig,

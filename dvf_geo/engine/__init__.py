@@ -16,6 +16,8 @@ stage                   modules
 8. integration          :mod:`.integrate` (levels, local motion selection)
 9. residual and objects :mod:`.residual`, :mod:`.objects`, :mod:`.unexplained` (what no
                         level explains, registered anew; the fill)
+10. uncertainty         :mod:`.uncertainty` (each vector's covariance, the normal
+                        distance everywhere, the backward round trip)
 ======================  ==============================================================
 
 :func:`estimate_tile` (:mod:`.tile`) runs them in this order; :mod:`.groups` holds the

@@ -12,6 +12,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..config import RunConfig
+from ..dimensions import packed_covariance
 from ..progress import silent
 from ..resolution import mean_resolution
 from ..timing import Timer
@@ -177,7 +178,7 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
     scatter[est_v] = local_scatter(src.normals, src.neighbours, est_v)
     sd = np.where(mc.group >= 0, mc.residual_sd[np.maximum(mc.group, 0)], np.nan)
     full = calibrated(full, scatter[pv], sd[pv], disp)
-    cov = full[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]]
+    cov = packed_covariance(full)
     normal = src.normals[pv]
     # the vector's normal component where the vector determines it (within a voxel), else
     # the M3C2-like cylinder: a vector free along the surface says little about the normal

@@ -29,11 +29,11 @@ from ..dimensions import FREE_VARIANCE, within_95
 _FREE_RATIO = 1e-7
 #: What the fit's covariance leaves out, learned on development data only (simulated seeds
 #: small-3 and small-7, and a split of the lone-star scan's northern half; see
-#: docs/uncertainty.md): a factor on its standard deviations, a floor as a multiple of the
-#: fit's residual standard deviation (a motion is not known better than its residuals
-#: scatter: systematic differences of the two samplings, vegetation), and an error
-#: proportional to the displacement (a rigid motion only approximates a deforming surface).
-INFLATION, RESIDUAL_FLOOR, RELATIVE_ERROR = 1.0, 1.5, 0.02
+#: docs/uncertainty.md): a floor as a multiple of the fit's residual standard deviation (a
+#: motion is not known better than its residuals scatter: systematic differences of the two
+#: samplings, vegetation), and an error proportional to the displacement (a rigid motion
+#: only approximates a deforming surface).
+RESIDUAL_FLOOR, RELATIVE_ERROR = 1.5, 0.02
 #: A direction counts as determined at a voxel only where the normals around it vary
 #: along it by at least this much (mean of (n·u)² over the voxel and its neighbours): a
 #: flat neighbourhood verifies no in-plane motion, whatever the rest of its patch says.
@@ -111,7 +111,6 @@ class MotionCovariance:
         self.residual_sd = np.sqrt(var)
         self.inflation = self._correlation(vox, r, ok, neighbours, var)
         self.theta = self._invert(H, var * self.inflation)
-        self.fitted_voxels = m
 
     def _correlation(self, vox: np.ndarray, r: np.ndarray, ok: np.ndarray,
                      neighbours: np.ndarray, var: np.ndarray) -> np.ndarray:
@@ -175,7 +174,7 @@ def local_scatter(normals: np.ndarray, neighbours: np.ndarray,
 def calibrated(cov: np.ndarray, scatter: np.ndarray, residual_sd: np.ndarray,
                displacement: np.ndarray) -> np.ndarray:
     """The fit's (P, 3, 3) covariances with what it leaves out added (see
-    :data:`INFLATION`), and :data:`FREE_VARIANCE` along the directions that the
+    :data:`RESIDUAL_FLOOR`), and :data:`FREE_VARIANCE` along the directions that the
     neighbourhood's ``scatter`` (:func:`local_scatter`) leaves free."""
     out = np.full_like(cov, np.nan)
     ok = np.isfinite(cov).all(axis=(1, 2)) & np.isfinite(displacement).all(axis=1)
@@ -184,7 +183,7 @@ def calibrated(cov: np.ndarray, scatter: np.ndarray, residual_sd: np.ndarray,
     extra = (RESIDUAL_FLOOR * residual_sd[ok]) ** 2 \
         + (RELATIVE_ERROR * np.linalg.norm(displacement[ok], axis=1)) ** 2
     lam = np.where((lam < FREE_VARIANCE) & (q >= LOCAL_MIN_SCATTER),
-                   INFLATION ** 2 * lam + extra[:, None], FREE_VARIANCE)
+                   lam + extra[:, None], FREE_VARIANCE)
     out[ok] = np.einsum("nik,nk,njk->nij", V, np.minimum(lam, FREE_VARIANCE), V)
     return out
 

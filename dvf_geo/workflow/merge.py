@@ -117,9 +117,8 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
             if task.cfg.check == "backward":
                 extra["DVFConsistent"] = data.get("consistent", np.zeros(len(cloud), np.uint8))
             if writer is None:
-                types = {k2: v.dtype for k2, v in dims.items()} | UNCERTAINTY_TYPES | EXTRA_DIMS
-                if "DVFConsistent" not in extra:
-                    types.pop("DVFConsistent")
+                types = {k2: v.dtype for k2, v in dims.items()} | UNCERTAINTY_TYPES \
+                    | {name: EXTRA_DIMS[name] for name in extra}
                 writer = stack.enter_context(LasStreamWriter(
                     out / "displacements.laz", cloud.subset(slice(0, 0)), types,
                     {**DVF_DESCRIPTIONS, **UNCERTAINTY_DESCRIPTIONS, **EXTRA_DESCRIPTIONS}))

@@ -13,7 +13,8 @@ from .. import __version__
 from ..atomic import prepare_out_dir, write_json
 from ..baselines import c2c_displacements, m3c2, piecewise_icp_displacements
 from ..config import RunConfig
-from ..dimensions import FREE_VARIANCE, UNCERTAINTY_DESCRIPTIONS, uncertainty_dimensions
+from ..dimensions import (FREE_VARIANCE, UNCERTAINTY_DESCRIPTIONS, packed_covariance,
+                          uncertainty_dimensions)
 from ..engine import Imagery
 from ..errors import InputError
 from ..products.gis import write_gpkg
@@ -98,7 +99,7 @@ def _baseline(method: str, src: np.ndarray, tgt: np.ndarray, cfg: RunConfig
         nvar = (lod / 1.96) ** 2
         cov = FREE_VARIANCE * (np.eye(3) - np.einsum("ni,nj->nij", normal, normal)) \
             + nvar[:, None, None] * np.einsum("ni,nj->nij", normal, normal)
-        cov6 = cov[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]]
+        cov6 = packed_covariance(cov)
     else:
         raise ValueError(f"unknown method {method!r}")
     reg = cfg.registration_error if method != "m3c2" else 0.0    # already in M3C2's LoD
