@@ -207,10 +207,6 @@ class FineConfig:
     #: ``object_icp_distance`` resolutions (wider, faces turned out of sight find false
     #: partners and pull the true motion away).
     object_icp_distance: float = 0.75
-    #: Whether object motions also score by closeness in position and grey (at
-    #: ``object_grey_weight``, so only where that is > 0; a turned boulder is lit
-    #: differently: the grey of its true matches agrees less).
-    object_grey_score: bool = False
     #: Voxels of the unexplained components still without an estimate try the motions
     #: of the estimated voxels within ``fill_radius`` metres and take the best that fits
     #: (see :func:`dvf_geo.engine.integrate.fill_motions`; 0: never).

@@ -117,11 +117,11 @@ class _Target:
             d[~plain], j[~plain] = self.tree4.query(x4, distance_upper_bound=bound, workers=-1)
         return d, np.minimum(j, len(self.xyz) - 1)
 
-    def score(self, x: np.ndarray, g: np.ndarray, row: np.ndarray, n: int,
+    def score(self, x: np.ndarray, row: np.ndarray, n: int,
               sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per row: mean closeness to the tangent plane of the nearest target point within
-        1.5 ``sigma`` (at the scale ``sigma / 2``; plus closeness by position and grey if
-        there is grey), the share of points within 1.5 ``sigma`` and their RMS distance."""
+        1.5 ``sigma`` (at the scale ``sigma / 2``), the share of points within 1.5 ``sigma``
+        and their RMS distance."""
         d, j = self.tree3.query(x, distance_upper_bound=4 * sigma, workers=-1)
         near = d <= 1.5 * sigma
         j = np.minimum(j, len(self.xyz) - 1)
@@ -131,12 +131,7 @@ class _Target:
         n_near = np.bincount(row, near, minlength=n)
         rms = np.sqrt(np.bincount(row, np.where(near, d, 0.0) ** 2, minlength=n)
                       / np.maximum(n_near, 1))
-        share = n_near / count
-        if self.tree4 is not None:
-            d4, _ = self.tree4.query(np.column_stack([x, self.weight * g]),
-                                     distance_upper_bound=4 * sigma, workers=-1)
-            s = s + np.exp(-(d4 / sigma) ** 2)
-        return np.bincount(row, s, minlength=n) / count, share, rms
+        return np.bincount(row, s, minlength=n) / count, n_near / count, rms
 
 
 def vote_translations(ps: np.ndarray, pt: np.ndarray, rotations: np.ndarray,
@@ -225,7 +220,7 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
                      size_ratio: float = 3.0, coarse_points: int = 64,
                      fine_points: int = 512, keep: int = 16,
                      plane_iterations: int = 4, score_ring: float = 2.0,
-                     fine_distance: float = 0.75, grey_score: bool = False) -> ObjectMotions:
+                     fine_distance: float = 0.75) -> ObjectMotions:
     """Register every source component onto nearby target components from many starts.
 
     Parameters
@@ -266,11 +261,10 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
         The second ICP matches within 1.5 resolutions for 2 iterations, then within
         ``fine_distance`` resolutions: points of a face that turned out of sight then find
         no false partner, and the true motion stays where it is.
-    grey_score
-        Whether the score adds the closeness by position and grey (at ``grey_weight``;
-        nothing when that is 0). Off by default: a boulder that turns is lit
-        differently, and the grey of its true matches agrees less than that of a wrong
-        motion that turns it less.
+
+    Starts score by position only, grey or not: a boulder that turns is lit differently,
+    and the grey of its true matches agrees less than that of a wrong motion that turns it
+    less.
     """
     ns = int(src_lab.max()) + 1 if len(src_lab) else 0
     nt = int(tgt_lab.max()) + 1 if len(tgt_lab) else 0
@@ -288,14 +282,13 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
     # starts score against the target components and the target points around them: the
     # ground at the foot of a moved boulder is explained, and without it the points of
     # the boulder's foot score only where a motion lifts them onto its flanks
-    judge_weight = grey_weight if grey_score else 0.0
-    judge = target                       # the same points and grey: no second tree
-    if score_ring > 0 or judge_weight != grey_weight:
+    judge = target                       # the same points, by position: no second tree
+    if score_ring > 0 or grey_weight > 0:
         near = inside
         if score_ring > 0:
             near = np.isfinite(target.tree3.query(tgt_xyz, distance_upper_bound=score_ring
                                                   * resolution, workers=-1)[0])
-        judge = _Target(tgt_xyz[near], tgt_grey[near], judge_weight)
+        judge = _Target(tgt_xyz[near], tgt_grey[near], 0.0)
     # every pair starts from every rotation about the source centre onto the target centre,
     # matching by position, and (with grey) again matching by position and grey
     fam = 2 if target.tree4 is not None else 1
@@ -317,7 +310,7 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
         p, g = src_xyz[idx], src_grey[idx]
         R, t = _icp(p, g, row, grey_row, R, t, target, distances, plane)
         x = np.einsum("nij,nj->ni", R[row], p) + t[row]
-        score, share, rms = judge.score(x, g, row, len(R), sigma)
+        score, share, rms = judge.score(x, row, len(R), sigma)
         if k == len(stages) - 1:
             break
         best = rank_in_group(ps[pair], -score) < keep
@@ -345,8 +338,7 @@ def register_components(points: tuple, labels: tuple, matches: tuple, resolution
         standard_grey(t_grey if use_grey else None, len(t_xyz)), labels[1], resolution,
         max_displacement, rotation_grid(fc.object_rotation_step_deg, fc.object_max_rotation_deg),
         fc.object_grey_weight if use_grey else 0.0, rng, matches, fc.object_max_radius,
-        score_ring=fc.object_score_ring, fine_distance=fc.object_icp_distance,
-        grey_score=fc.object_grey_score)
+        score_ring=fc.object_score_ring, fine_distance=fc.object_icp_distance)
 
 
 def adopt_object_motions(obj: ObjectMotions, lab: np.ndarray, out: dict, resid: np.ndarray,
