@@ -305,15 +305,18 @@ def prepare(source, out, overwrite, progress, quiet):
 @click.option("--compare", "compare_dir", type=click.Path(file_okay=False),
               help="Folder of a dvfgeo compare result (compare.json): adds the stations "
               "figure and table.")
+@click.option("--truth", "truth_dir", type=click.Path(file_okay=False),
+              help="Folder of a dvfgeo simulate scene: adds the scores against its truth "
+              "and the calibration plot.")
 @click.option("--out", type=click.Path(dir_okay=False),
               help="HTML file (default RUN_DIR/report.html; figures in RUN_DIR/report/).")
 @overwrite_option
 @progress_options
-def report(run_dir, compare_dir, out, overwrite, progress, quiet):
+def report(run_dir, compare_dir, truth_dir, out, overwrite, progress, quiet):
     """Write a self-contained HTML report (and PNG figures) of a run folder."""
     from .products.report import write_report
 
-    path = write_report(run_dir, compare_dir, out, overwrite, progress)
+    path = write_report(run_dir, compare_dir, out, overwrite, progress, truth_dir)
     if not quiet:
         click.echo(str(path))
 

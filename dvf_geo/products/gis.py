@@ -23,7 +23,10 @@ DEFAULT_ARROWS = 5000
 #: QGIS styles stored as the layers' defaults (``layer_styles``) when this folder exists.
 STYLES_DIR = Path(__file__).resolve().parents[2] / "qgis_plugin" / "styles"
 #: Geometry types of the layers of :func:`write_gpkg`.
-LAYER_TYPES = {"displacements": "Point Z", "arrows": "LineString Z"}
+LAYER_TYPES = {"displacements": "Point Z", "arrows": "LineString Z",
+               "normal_distances": "Point Z"}
+#: Columns of the ``normal_distances`` layer taken from the extra columns, when given.
+NORMAL_COLUMNS = ("normal_distance", "normal_lod95", "level", "tile")
 
 
 def vector_attributes(d: np.ndarray) -> dict[str, np.ndarray]:
@@ -192,27 +195,35 @@ class FieldLayers:
     - ``displacements``: POINTZ at the source points with an estimate (level > 0);
     - ``arrows``: LINESTRINGZ from p to p + d, one per cell of a horizontal grid: the
       estimated point nearest the cell centre with its own vector (not a cell mean, so
-      arrows never blur motion boundaries).
+      arrows never blur motion boundaries);
+    - ``normal_distances`` (when the extra columns hold ``normal_distance`` and
+      ``normal_lod95``): POINTZ at every source point with a normal distance, vector or not
+      (M3C2's product), with ``normal_distance``, ``normal_lod95``, ``normal_significant``
+      (|distance| > LoD95), ``level`` (0: normal distance only) and ``tile``.
     """
 
     def __init__(self, crs) -> None:
         self.crs = crs
         self.points: list[tuple[np.ndarray, dict]] = []
         self.arrows: list[tuple[np.ndarray, np.ndarray, dict]] = []
+        self.normals: list[tuple[np.ndarray, dict]] = []
         self.estimated = 0
         self.voxels: list[float] = []
         self.spacings: list[float] = []
 
     def add(self, xyz: np.ndarray, displacement: np.ndarray, level: np.ndarray,
             extra: dict[str, np.ndarray] | None = None, max_points: int | None = None,
-            arrow_spacing: float | None = None, arrows: int = DEFAULT_ARROWS) -> None:
+            arrow_spacing: float | None = None, arrows: int = DEFAULT_ARROWS,
+            normal_max_points: int | None = None) -> None:
         """Add a part of the field, thinned to at most ``max_points`` points (one per voxel
-        of a grid sized to give close to that) and to ``arrows`` arrows (or one per cell of
-        ``arrow_spacing`` metres)."""
+        of a grid sized to give close to that), to ``arrows`` arrows (or one per cell of
+        ``arrow_spacing`` metres) and to ``normal_max_points`` normal distances (default
+        ``max_points``)."""
         if (max_points is not None and max_points < 1) or \
                 (arrow_spacing is not None and not arrow_spacing > 0):
             raise ValueError("max_points must be >= 1 and arrow_spacing > 0")
         dims = dvf_dimensions(displacement, level)
+        all_xyz = xyz
         sel = np.flatnonzero(dims["DVFLevel"] > 0)
         d = np.column_stack([dims[f"Displacement{c}"][sel] for c in "XYZ"]).reshape(-1, 3)
         xyz = xyz[sel]
@@ -235,11 +246,28 @@ class FieldLayers:
             self.spacings.append(float(arrow_spacing))
         self.points.append((xyz[points], {k: v[points] for k, v in columns.items()}))
         self.arrows.append((xyz[pick], d[pick], {k: v[pick] for k, v in columns.items()}))
+        if extra and "normal_distance" in extra and "normal_lod95" in extra:
+            self._add_normals(all_xyz, {"level": dims["DVFLevel"], **extra},
+                              normal_max_points or max_points)
+
+    def _add_normals(self, xyz: np.ndarray, extra: dict[str, np.ndarray],
+                     max_points: int | None) -> None:
+        """The points with a normal distance, thinned like :meth:`add`'s points."""
+        distance = np.asarray(extra["normal_distance"], dtype=np.float64)
+        sel = np.flatnonzero(np.isfinite(distance))
+        columns = {k: np.asarray(extra[k])[sel] for k in NORMAL_COLUMNS if k in extra}
+        columns["normal_significant"] = (np.abs(distance[sel])
+                                         > columns["normal_lod95"]).astype(np.uint8)
+        points = np.arange(len(sel))
+        if max_points is not None and len(sel) > max_points:
+            points = grid_pick(xyz[sel], grid_size_for(xyz[sel], max_points))
+        self.normals.append((xyz[sel][points], {k: v[points] for k, v in columns.items()}))
 
     def write(self, path: str | os.PathLike, styles: bool = True) -> dict:
         """Write the layers (atomically); return what was written: ``path``, ``points``,
         ``estimated_points``, ``voxel_size_m`` and ``arrow_spacing_m`` (None: not thinned;
-        the median over parts), ``arrows``, ``styles``."""
+        the median over parts), ``arrows``, ``normal_points`` (features of
+        ``normal_distances``), ``styles``."""
         import shapely
 
         def joined(parts, k):
@@ -256,11 +284,15 @@ class FieldLayers:
                                           columns(self.points), self.crs),
                   "arrows": _frame(shapely.linestrings(lines) if len(lines) else [],
                                    columns(self.arrows), self.crs)}
+        if self.normals:
+            nxyz = joined(self.normals, 0)
+            layers["normal_distances"] = _frame(shapely.points(nxyz) if len(nxyz) else [],
+                                                columns(self.normals), self.crs)
         qml = _default_styles(layers) if styles else {}
         write_layers(path, layers, LAYER_TYPES, qml)
         return {"path": str(path), "points": len(pxyz), "estimated_points": self.estimated,
                 "voxel_size_m": float(np.median(self.voxels)) if self.voxels else None,
-                "arrows": len(axyz),
+                "arrows": len(axyz), "normal_points": len(joined(self.normals, 0)),
                 "arrow_spacing_m": float(np.median(self.spacings)) if self.spacings else None,
                 "styles": sorted(qml)}
 

@@ -246,7 +246,7 @@ def _stations_html(rows: list[dict], compare: dict, note: str) -> str:
 
 
 def _page(run_dir: Path, info: dict, cloud, origin, figures: dict[str, Path], captions,
-          stations: str) -> str:
+          stations: str, truth: str = "") -> str:
     e = html.escape
     cfg = info.get("config") if isinstance(info.get("config"), dict) else {}
     method = str(info.get("method"))
@@ -286,17 +286,18 @@ def _page(run_dir: Path, info: dict, cloud, origin, figures: dict[str, Path], ca
     sections.append(("Tiles", f"<p>{len(tiles)} tile(s)</p>" + _table(sorted(
         tile_counts.items()), ["status", "tiles"]) if tiles else "<p>not tiled (baseline or "
         "no tile records)</p>"))
-    figs = "".join(
-        f"<figure><img alt=\"{e(name)}\" src=\"data:image/png;base64,"
-        f"{base64.b64encode(p.read_bytes()).decode('ascii')}\"><figcaption>{e(captions[name])}"
-        "</figcaption></figure>" for name, p in figures.items() if name != "stations")
-    sections.append(("Figures", figs))
+    def figure(name: str) -> str:
+        data = base64.b64encode(figures[name].read_bytes()).decode("ascii")
+        return (f"<figure><img alt=\"{e(name)}\" src=\"data:image/png;base64,{data}\">"
+                f"<figcaption>{e(captions[name])}</figcaption></figure>")
+
+    sections.append(("Figures", "".join(figure(name) for name in figures
+                                        if name not in ("stations", "calibration"))))
     if stations:
-        p = figures["stations"]
-        sections.append(("Stations", f"<figure><img alt=\"stations\" src=\"data:image/png;"
-                         f"base64,{base64.b64encode(p.read_bytes()).decode('ascii')}\">"
-                         f"<figcaption>{e(captions['stations'])}</figcaption></figure>"
-                         + stations))
+        sections.append(("Stations", figure("stations") + stations))
+    if truth:
+        sections.append(("Accuracy against the truth", truth + (
+            figure("calibration") if "calibration" in figures else "")))
     sections.append(("Versions", _table(sorted((info.get("versions") or {}).items()),
                                         ["package", "version"])))
     title = f"dvf-geo report: {run_dir.name} ({method})"
@@ -317,9 +318,21 @@ def _trust_dims(cloud, keep: np.ndarray) -> dict[str, np.ndarray]:
             for k, v in empty.items()}
 
 
+def _truth_section(scores: dict) -> str:
+    """The evaluation against a simulated scene's truth: overall and per-region scores."""
+    cols = ["n_points", "accurate_coverage", "calibration", "confidently_wrong",
+            "false_alarms", "detection", "normal_accurate", "normal_calibration"]
+    rows = [["overall", *(scores["overall"].get(c) for c in cols)]]
+    rows += [[name, *(r.get(c) for c in cols)] for name, r in scores["regions"].items()]
+    return (f"<p>Scored against the scene's truth (resolution "
+            f"{html.escape(_fmt(scores.get('resolution')))} m; definitions as in "
+            "<code>dvfgeo evaluate</code>).</p>" + _table(rows, ["region", *cols]))
+
+
 def write_report(run_dir: str | os.PathLike, compare_dir: str | os.PathLike | None = None,
                  out: str | os.PathLike | None = None, overwrite: bool = False,
-                 progress: Callable[[str, float], None] = silent) -> Path:
+                 progress: Callable[[str, float], None] = silent,
+                 truth_dir: str | os.PathLike | None = None) -> Path:
     """Write a self-contained HTML report of a ``dvfgeo run`` folder, and its PNG figures.
 
     Parameters
@@ -335,6 +348,9 @@ def write_report(run_dir: str | os.PathLike, compare_dir: str | os.PathLike | No
         Replace an existing report and figure folder.
     progress
         Callback ``progress(stage, fraction)``.
+    truth_dir
+        A ``dvfgeo simulate`` folder: adds the scores against its truth and the calibration
+        plot (the true errors inside each nominal region, against the 1:1 line).
 
     Returns
     -------
@@ -348,6 +364,7 @@ def write_report(run_dir: str | os.PathLike, compare_dir: str | os.PathLike | No
     OutputExistsError
         The report exists and ``overwrite`` is false.
     """
+    from .evaluate import evaluate, plot_calibration
     from .laz import read_dvf
 
     run_dir = Path(run_dir)
@@ -381,7 +398,11 @@ def write_report(run_dir: str | os.PathLike, compare_dir: str | os.PathLike | No
             raise InputError(f"compare.json has no rows for run {run_dir.name!r} (runs: "
                              f"{', '.join(sorted(map(str, {r.get('run') for r in rows})))})",
                              Path(compare_dir))
-    progress("read", 0.0)
+    scores = None
+    if truth_dir is not None:
+        progress("evaluate", 0.0)
+        scores = evaluate(laz, truth_dir)
+    progress("read", 0.05)
     cloud, d, level = read_dvf(laz)
     xyz = np.asarray(cloud.xyz, dtype=np.float64)
     origin = xyz[:, :2].min(axis=0) if len(xyz) else np.zeros(2)
@@ -408,7 +429,11 @@ def write_report(run_dir: str | os.PathLike, compare_dir: str | os.PathLike | No
                          f"LoD95 (colours end at the 90th percentile); grey: within it or none. "
                          f"{where}",
                 "stations": "Measured vs estimated displacement magnitude per station, with "
-                            "the 1:1 line."}
+                            "the 1:1 line.",
+                "calibration": "Calibration against the truth: the share of true errors "
+                               "inside each vector's (or normal distance's) region of the "
+                               "nominal probability; a calibrated field follows the 1:1 line, "
+                               "above it is conservative, below it overconfident."}
     tmp = out.with_name(f".{folder.name}.{os.getpid()}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
@@ -417,9 +442,12 @@ def write_report(run_dir: str | os.PathLike, compare_dir: str | os.PathLike | No
         figures = _plots(tmp, xy[keep], d[keep], level[keep],
                          None if image is None else np.asarray(image)[keep], rows,
                          _trust_dims(cloud, keep))
+        if scores is not None and "calibration_curve" in scores:
+            figures["calibration"] = plot_calibration(scores, tmp / "calibration.png")
         progress("html", 0.9)
         page = _page(run_dir, info, cloud, origin, figures, captions,
-                     _stations_html(rows, compare, note) if rows else "")
+                     _stations_html(rows, compare, note) if rows else "",
+                     _truth_section(scores) if scores is not None else "")
         with atomic_path(out) as tmp_html:
             tmp_html.write_text(page, encoding="utf-8")
             if folder.exists():

@@ -89,6 +89,7 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
     """
     progress = progress or (lambda s, f: None)
     estimated = sum(r.get("estimated", 0) for r in records.values()) or 1
+    core_points = sum(r.get("core_points", 0) for r in records.values()) or 1
     res = coverage_resolution(records)
     origin = tasks[0].source.lo
     layers = FieldLayers(tasks[0].source.crs)
@@ -129,7 +130,9 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
             columns["sigma_max"] = largest_sigma(unc)
             layers.add(cloud.xyz, data["displacement"], level, columns,
                        max(1, int(np.ceil(max_points * est / estimated))),
-                       arrows=max(1, int(np.ceil(DEFAULT_ARROWS * est / estimated))))
+                       arrows=max(1, int(np.ceil(DEFAULT_ARROWS * est / estimated))),
+                       normal_max_points=max(1, int(np.ceil(max_points * len(cloud)
+                                                            / core_points))))
             n_points += len(cloud)
             per_level += np.bincount(level, minlength=4)[:4]
             if res is not None and len(cloud):

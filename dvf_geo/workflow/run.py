@@ -24,7 +24,7 @@ from ..resolution import mean_resolution, spatial_coverage
 from ..timing import Timer
 from .cluster import execute
 from .epochs import load_epochs, open_epochs
-from .merge import merge
+from .merge import GPKG_COLUMNS, merge
 from .records import versions
 from .tasks import ImageFolders, fingerprint, plan
 
@@ -234,7 +234,7 @@ def _header(source, target, cfg: RunConfig, method: str, mode: str | None, image
 
 def _gpkg_record(gpkg: dict) -> dict:
     return {k: gpkg[k] for k in ("points", "estimated_points", "voxel_size_m", "arrows",
-                                 "arrow_spacing_m", "styles")}
+                                 "arrow_spacing_m", "normal_points", "styles")}
 
 
 def _run_baseline(source, target, out, cfg: RunConfig, method: str, overwrite: bool,
@@ -252,7 +252,8 @@ def _run_baseline(source, target, out, cfg: RunConfig, method: str, overwrite: b
     progress("write", 0.92)
     with timer.stage("write"):
         write_dvf(out / "displacements.laz", src, d, level, unc, UNCERTAINTY_DESCRIPTIONS)
-        gpkg = write_gpkg(out / "displacements.gpkg", src, d, level, None, GPKG_MAX_POINTS)
+        columns = {GPKG_COLUMNS[n]: v for n, v in unc.items() if n in GPKG_COLUMNS}
+        gpkg = write_gpkg(out / "displacements.gpkg", src, d, level, columns, GPKG_MAX_POINTS)
     res = mean_resolution(src.xyz, 200_000)
     valid = level > 0
     info = {

@@ -168,7 +168,7 @@ class EstimateAlgorithm(DvfGeoAlgorithm):
             "Parallel workers: 0 runs the tiles one after the other; N runs them on a local "
             "Dask cluster of N worker processes (large epochs, best as COPC files).\n\n"
             "The output folder receives displacements.laz, displacements.gpkg (layers "
-            "'displacements' and 'arrows'), run.json and, unless disabled, report.html. The "
+            "'displacements', 'arrows' and 'normal_distances'), run.json and, unless disabled, report.html. The "
             "GeoPackage layers are loaded with their styles; the LAZ is loaded as a point cloud "
             "layer when this QGIS build can read it.")
 
@@ -259,6 +259,8 @@ class EstimateAlgorithm(DvfGeoAlgorithm):
             load_vector(context, feedback, gpkg, "displacements", "dvf-geo displacements",
                         "displacements.qml")
             load_vector(context, feedback, gpkg, "arrows", "dvf-geo arrows", "arrows.qml")
+            load_vector(context, feedback, gpkg, "normal_distances", "dvf-geo normal distances",
+                        "normal_distances.qml")
             load_point_cloud(context, feedback, results["DISPLACEMENTS_LAZ"],
                              "dvf-geo displacements (LAZ)")
         return results

@@ -141,6 +141,48 @@ def test_qgis_styles_are_graduated_on_magnitude(name, symbol):
     assert lower[0] == 0.0 and lower[1:] == upper[:-1]
 
 
+def test_normal_distance_style_is_diverging_and_greys_out_within_lod():
+    root = ET.parse(STYLES_DIR / "normal_distances.qml").getroot()
+    renderer = root.find("renderer-v2")
+    assert renderer.get("type") == "graduatedSymbol"
+    assert renderer.get("attr") == "normal_distance"
+    ranges = renderer.findall("ranges/range")
+    lower = np.array([float(r.get("lower")) for r in ranges])
+    upper = np.array([float(r.get("upper")) for r in ranges])
+    assert np.all(lower[1:] == upper[:-1]) and np.allclose(lower, -upper[::-1])
+    colours = {e.get("value") for e in renderer.find("symbols").iter("Option")
+               if e.get("name") == "color"}
+    assert len(colours) == len(ranges)
+    expressions = [e.get("value") for e in renderer.iter("Option")
+                   if e.get("name") == "expression"]
+    assert expressions and all('"normal_significant" = 0' in x for x in expressions)
+
+
+def test_normal_distance_layer_holds_points_without_vectors(tmp_path):
+    xyz = _surface(400)
+    cloud = PointCloud(xyz, crs=CRS.from_epsg(2056))
+    d = np.full((400, 3), np.nan)
+    d[:100] = [0.0, 0.0, 0.3]
+    level = (np.arange(400) < 100).astype(np.uint8)
+    distance = np.where(np.arange(400) < 300, 0.3, np.nan)
+    distance[200:250] = 0.01
+    lod = np.full(400, 0.05)
+    info = write_gpkg(tmp_path / "n.gpkg", cloud, d, level,
+                      {"normal_distance": distance, "normal_lod95": lod})
+    layer = _read(tmp_path / "n.gpkg", "normal_distances")
+    assert info["normal_points"] == len(layer) == 300 and info["points"] == 100
+    assert (layer["level"] == 0).sum() == 200
+    assert np.array_equal(layer["normal_significant"], np.abs(layer["normal_distance"]) > 0.05)
+    assert (layer["normal_significant"] == 0).sum() == 50
+    got = shapely.get_coordinates(layer.geometry, include_z=True)
+    assert np.allclose(np.sort(got[:, 2]), np.sort(xyz[:300, 2]))
+    styles = _read(tmp_path / "n.gpkg", "layer_styles")
+    assert sorted(styles["f_table_name"]) == ["arrows", "displacements", "normal_distances"]
+    thin = write_gpkg(tmp_path / "t.gpkg", cloud, d, level,
+                      {"normal_distance": distance, "normal_lod95": lod}, max_points=50)
+    assert 40 <= thin["normal_points"] <= 50 and thin["points"] <= 50
+
+
 def test_styles_stored_as_layer_defaults(tmp_path):
     cloud = PointCloud(_surface(50), crs=CRS.from_epsg(2056))
     write_gpkg(tmp_path / "f.gpkg", cloud, np.zeros((50, 3)), np.ones(50, np.uint8))

@@ -134,6 +134,25 @@ def test_cli(c2c_run, tmp_path):
     assert len(res.output.strip().splitlines()) == 1
 
 
+def test_report_against_truth_has_scores_and_calibration_plot(tiny_scene, tmp_path):
+    from dvf_geo.workflow.run import run
+
+    run(tiny_scene / "source.laz", tiny_scene / "target.laz", tmp_path / "m", method="m3c2",
+        log=lambda m: None)
+    res = CliRunner().invoke(main, ["report", str(tmp_path / "m"), "--truth", str(tiny_scene),
+                                    "-q"])
+    assert res.exit_code == 0, res.output
+    text = (tmp_path / "m" / "report.html").read_text(encoding="utf-8")
+    _self_contained(text)
+    assert "Accuracy against the truth" in text and "<td>slide</td>" in text
+    assert text.count("<img") == len(FIGURES) + 1 and 'alt="calibration"' in text
+    assert (tmp_path / "m" / "report" / "calibration.png").read_bytes()[:8] == PNG
+    res = CliRunner().invoke(main, ["report", str(tmp_path / "m"), "--truth", str(tmp_path),
+                                    "--overwrite"])
+    assert res.exit_code != 0 and "not a simulated scene" in res.output
+    assert len(res.output.strip().splitlines()) == 1
+
+
 def test_thinning_and_angles():
     rng = np.random.default_rng(0)
     xy = rng.uniform(0, 100, (50_000, 2)) + [2.6e6, 1.2e6]

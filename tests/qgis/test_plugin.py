@@ -106,7 +106,7 @@ def test_metadata_complete():
     assert general["qgisMinimumVersion"] == "3.22"
     assert general["hasProcessingProvider"] == "yes"
     assert (PLUGIN_DIR / general["icon"]).is_file()
-    for qml in ("displacements.qml", "arrows.qml"):
+    for qml in ("displacements.qml", "arrows.qml", "normal_distances.qml"):
         assert (PLUGIN_DIR / "styles" / qml).is_file()
 
 
@@ -142,7 +142,7 @@ def test_estimate_3d(estimate):
     # the GeoPackage layers are queued for loading, styled
     to_load = context.layersToLoadOnCompletion()
     names = {d.name for d in to_load.values()}
-    assert {"dvf-geo displacements", "dvf-geo arrows"} <= names
+    assert {"dvf-geo displacements", "dvf-geo arrows", "dvf-geo normal distances"} <= names
     for layer_id, details in to_load.items():
         layer = context.temporaryLayerStore().mapLayer(layer_id) or context.getMapLayer(layer_id)
         assert layer is not None and layer.isValid(), details.name
@@ -214,10 +214,12 @@ def test_cancel(plugin, scene, tmp_path):
 def test_styles_applied(estimate):
     _, context, _ = estimate
     for layer_id, details in context.layersToLoadOnCompletion().items():
-        if details.name in ("dvf-geo displacements", "dvf-geo arrows"):
+        flag = {"dvf-geo displacements": "significant", "dvf-geo arrows": "significant",
+                "dvf-geo normal distances": "normal_significant"}.get(details.name)
+        if flag:
             layer = context.temporaryLayerStore().mapLayer(layer_id)
             assert layer.renderer().type() == "graduatedSymbol", details.name
-            assert layer.fields().indexOf("significant") >= 0, details.name
+            assert layer.fields().indexOf(flag) >= 0, details.name
             # vectors that are not significant are greyed out by a data-defined colour
             renderer = layer.renderer()
             ranges = renderer.ranges()          # held: the symbols belong to these copies
@@ -227,7 +229,7 @@ def test_styles_applied(estimate):
             if sub is not None:
                 sl = sub.symbolLayer(0)
             prop = sl.dataDefinedProperties().property(sl.PropertyFillColor)
-            assert prop.isActive() and "significant" in prop.expressionString(), details.name
+            assert prop.isActive() and flag in prop.expressionString(), details.name
 
 
 def test_action_opens_estimate_dialog(plugin):
