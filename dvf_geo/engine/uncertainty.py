@@ -38,6 +38,10 @@ RESIDUAL_FLOOR, RELATIVE_ERROR = 1.5, 0.02
 #: along it by at least this much (mean of (n·u)² over the voxel and its neighbours): a
 #: flat neighbourhood verifies no in-plane motion, whatever the rest of its patch says.
 LOCAL_MIN_SCATTER = 0.002
+#: Candidate motions tested against each motion's own fit: no motion and the motions of
+#: its neighbouring voxels, at most this many in all.
+ALTERNATIVES = 4
+_CHI2_6 = 12.591587            # the 95 % quantile of χ² with 6 degrees of freedom
 #: Cylinder of the M3C2-like normal distance, in voxels: radius and half-length.
 CYLINDER_RADIUS, CYLINDER_HALF_LENGTH = 2.5, 5.0
 _CYLINDER_VOXELS = 32          # nearest voxels searched for each cylinder
@@ -111,6 +115,10 @@ class MotionCovariance:
         self.residual_sd = np.sqrt(var)
         self.inflation = self._correlation(vox, r, ok, neighbours, var)
         self.theta = self._invert(H, var * self.inflation)
+        cost = np.where(ok, np.minimum(r * r, inlier_distance ** 2), inlier_distance ** 2)
+        self.alt_R, self.alt_t = self._plausible(
+            xyz, vox, g, neighbours, motion, R, t, tree, tgt, tgt_normals, inlier_distance,
+            np.bincount(g, cost, minlength=n), var * self.inflation)
 
     def _correlation(self, vox: np.ndarray, r: np.ndarray, ok: np.ndarray,
                      neighbours: np.ndarray, var: np.ndarray) -> np.ndarray:
@@ -134,6 +142,53 @@ class MotionCovariance:
             rho = np.bincount(g, prod.sum(1), minlength=n) / (pairs * var)
         rho = np.clip(np.nan_to_num(rho), 0.0, 1.0)
         return 1.0 + neighbours.shape[1] * rho
+
+    def _plausible(self, xyz, vox, g, neighbours, motion, R, t, tree, tgt, tgt_normals,
+                   tau: float, cost0: np.ndarray, var: np.ndarray):
+        """Per motion, the other motions that fit its voxels about as well (see
+        :data:`ALTERNATIVES`): (n, K, 3, 3) rotations and (n, K, 3) translations, NaN where
+        none. An alternative is plausible where its truncated squared residuals exceed the
+        motion's own by less than the 95 % likelihood-ratio bound, χ²₆ times the residual
+        variance (correlation included): the data do not tell the two motions apart."""
+        n, V = len(self.ids), len(xyz)
+        first = np.zeros(n, np.int64)
+        first[g[::-1]] = vox[::-1]                     # one voxel of each motion
+        cand_R = np.concatenate([np.eye(3)[None], R[first]])   # 0: no motion
+        cand_t = np.concatenate([np.zeros((1, 3)), t[first]])
+        # candidates: no motion, and the motions that neighbouring voxels hold
+        nb = neighbours[vox] if neighbours.shape[1] else np.zeros((len(vox), 0), np.int64)
+        nb_g = self.group[np.clip(nb, 0, V - 1)]
+        pair = (nb >= 0) & (nb < V) & (nb_g >= 0) & (nb_g != g[:, None])
+        keys, counts = np.unique(np.repeat(g, pair.sum(1)) * (n + 1) + 1 + nb_g[pair],
+                                 return_counts=True)
+        owner, other = keys // (n + 1), keys % (n + 1)
+        order = np.lexsort((-counts, owner))
+        owner, other = owner[order], other[order]
+        rank = np.arange(len(owner)) - np.searchsorted(owner, owner)
+        keep = rank < ALTERNATIVES - 1
+        owner = np.concatenate([np.arange(n), owner[keep]])
+        other = np.concatenate([np.zeros(n, np.int64), other[keep]])
+        slot = np.concatenate([np.zeros(n, np.int64), rank[keep] + 1])
+        # each candidate applied to every voxel of its owner
+        by_group = np.argsort(g, kind="stable")
+        start = np.r_[0, np.cumsum(np.bincount(g, minlength=n))]
+        size = start[owner + 1] - start[owner]
+        rep = np.repeat(np.arange(len(owner)), size)
+        pos = np.arange(len(rep)) - np.repeat(np.cumsum(size) - size, size)
+        vx = vox[by_group[start[owner][rep] + pos]]
+        y = np.einsum("nij,nj->ni", cand_R[other][rep], xyz[vx]) + cand_t[other][rep]
+        d, j = tree.query(y, k=1, distance_upper_bound=tau, workers=-1)
+        hit = np.isfinite(d)
+        jj = np.where(hit, j, 0)
+        r = np.einsum("ij,ij->i", y - tgt[jj], tgt_normals[jj])
+        cost = np.bincount(rep, np.where(hit, np.minimum(r * r, tau * tau), tau * tau),
+                           minlength=len(owner))
+        good = cost - cost0[owner] <= _CHI2_6 * var[owner]
+        alt_R = np.full((n, ALTERNATIVES, 3, 3), np.nan)
+        alt_t = np.full((n, ALTERNATIVES, 3), np.nan)
+        alt_R[owner[good], slot[good]] = cand_R[other[good]]
+        alt_t[owner[good], slot[good]] = cand_t[other[good]]
+        return alt_R, alt_t
 
     @staticmethod
     def _invert(H: np.ndarray, scale: np.ndarray) -> np.ndarray:
@@ -159,6 +214,14 @@ class MotionCovariance:
         G = np.concatenate([-_cross_matrix(a) / self.scale[gs][:, None, None],
                             np.broadcast_to(np.eye(3), (len(sel), 3, 3))], axis=2)
         out[sel] = np.einsum("nij,njk,nlk->nil", G, self.theta[gs], G)
+        # a plausible alternative motion makes a mixture: half its offset's outer product
+        p, moved = points[sel], a + self.centre[gs]
+        for k in range(ALTERNATIVES):
+            Rk, tk = self.alt_R[gs, k], self.alt_t[gs, k]
+            on = np.isfinite(tk).all(axis=1)
+            if on.any():
+                off = np.einsum("nij,nj->ni", Rk[on], p[on]) + tk[on] - moved[on]
+                out[sel[on]] += 0.5 * np.einsum("ni,nj->nij", off, off)
         return out
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from dvf_geo.dimensions import FREE_VARIANCE, significance, uncertainty_dimensions
+from dvf_geo.dimensions import FREE_VARIANCE, significance, uncertainty_dimensions, within_95
 from dvf_geo.engine.fine import icp
 from dvf_geo.engine.uncertainty import (
     MotionCovariance,
@@ -79,6 +79,30 @@ def test_rotations_reach_farther_points_more():
     far = np.linalg.norm(xyz - mc.centre[0], axis=1)
     tr = np.trace(cov, axis1=1, axis2=2)
     assert tr[far > np.percentile(far, 90)].mean() > 1.5 * tr[far < np.percentile(far, 10)].mean()
+
+
+def test_a_motion_that_fits_no_better_than_another_covers_it():
+    """Two patches of one still surface: one given the right motion (none), one a wrong lift
+    of 0.3 m. The wrong one's own residuals cannot see that no motion fits better; the
+    alternatives can: its covariance spans the lift, so the truth is inside its 95 % region
+    and the lift is not significant. The right one gains nothing from the wrong motion."""
+    rng = np.random.default_rng(4)
+    xyz, nrm = _surface("bumps")
+    tgt = xyz + rng.normal(0, 0.01, xyz.shape) * nrm
+    n = len(xyz)
+    motion = (xyz[:, 0] >= 4.0).astype(np.int64)          # 0: the wrong patch, 1: the right
+    R, t = np.tile(np.eye(3), (n, 1, 1)), np.zeros((n, 3))
+    t[motion == 0] = [0.0, 0.0, 0.3]
+    nb = cKDTree(xyz).query(xyz, k=9)[1][:, 1:]
+    mc = MotionCovariance(xyz, nb, motion, R, t, cKDTree(tgt), tgt, nrm, 0.5)
+    cov = mc.at(np.arange(n), xyz, R, t)
+    wrong, right = motion == 0, motion == 1
+    assert np.isfinite(mc.alt_t[0]).all(axis=1).sum() >= 1   # no motion is plausible for 0
+    assert (cov[wrong, 2, 2] >= 0.5 * 0.3 ** 2).all()
+    assert within_95(-t[wrong], cov[wrong]).all()
+    _, _, sig = significance(t[wrong], cov[wrong])
+    assert not sig.any()
+    assert (cov[right, 2, 2] < 0.01 ** 2).all()
 
 
 def test_a_flat_neighbourhood_frees_the_in_plane_directions():
