@@ -15,9 +15,15 @@ import numpy as np
 from .texture import fractal_noise
 
 #: Region codes written with the ground truth.
+#: ``still_boulder``: a boulder that does not move relative to the ground under it (random
+#: scenes); ``clutter``: vegetation that is not the same surface in both epochs (no truth,
+#: left out of the scores like outliers).
 REGIONS = {0: "stable", 1: "slide", 2: "rigid_block", 3: "boulder", 4: "geometry_poor",
-           5: "texture_poor", 255: "outlier"}
+           5: "texture_poor", 6: "still_boulder", 254: "clutter", 255: "outlier"}
 STABLE, SLIDE, BLOCK, BOULDER, GEOMETRY_POOR, TEXTURE_POOR, OUTLIER = 0, 1, 2, 3, 4, 5, 255
+STILL_BOULDER, CLUTTER = 6, 254
+#: Regions without a true displacement (NaN, DVFLevel 0).
+NO_TRUTH = (CLUTTER, OUTLIER)
 
 
 @dataclass
@@ -64,12 +70,16 @@ class Scene:
 
     def height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Bilinear terrain height (epoch 1) at plan positions."""
+        return self.sample(self.heights, x, y)
+
+    def sample(self, values: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Bilinear interpolation of a (ny, nx) grid of ``values`` at plan positions."""
         g = self.grid_x[1] - self.grid_x[0]
         fx = np.clip((np.asarray(x) - self.grid_x[0]) / g, 0, len(self.grid_x) - 1.001)
         fy = np.clip((np.asarray(y) - self.grid_y[0]) / g, 0, len(self.grid_y) - 1.001)
         i, j = np.floor(fx).astype(int), np.floor(fy).astype(int)
         a, b = fx - i, fy - j
-        h = self.heights
+        h = values
         return ((h[j, i] * (1 - a) + h[j, i + 1] * a) * (1 - b)
                 + (h[j + 1, i] * (1 - a) + h[j + 1, i + 1] * a) * b)
 
@@ -147,38 +157,19 @@ def build_scene(width: float, length: float, grid: float, rng: np.random.Generat
                     a=0.34 * slide["a"], b=0.30 * slide["b"], angle=jit(0.5))
     snow = dict(cx=slide["cx"] + 0.42 * slide["a"], cy=slide["cy"] + 0.2 * slide["b"],
                 a=0.34 * slide["a"], b=0.30 * slide["b"], angle=jit(0.5))
-    # Geometry-poor patch: a smooth plane (the best-fitting plane of the smooth surface).
-    r_geo = _ellipse_r(X, Y, geo_poor)
-    w_flat = _smoothstep((1.25 - r_geo) / 0.25)
-    inside = r_geo < 1.25
-    A = np.column_stack([X[inside], Y[inside], np.ones(inside.sum())])
-    coef = np.linalg.lstsq(A, smooth[inside], rcond=None)[0]
-    plane = coef[0] * X + coef[1] * Y + coef[2]
-    heights = (1.0 - w_flat) * (smooth + mid + fine) + w_flat * plane
+    heights = flat_patch(X, Y, smooth, smooth + mid + fine, geo_poor)
 
     # Slide displacement: downslope along the smooth surface, tapering to zero at the rim.
-    gy, gx = np.gradient(smooth, grid)
-    gnorm = np.hypot(gx, gy) + 1e-9
     r = _ellipse_r(X, Y, slide)
     taper = np.where(r < 1.0, (1.0 - r ** 2) ** 2, 0.0)
     modul = 0.75 + 0.25 * _noise_grid(ny, nx, 4.0, rng, 15.0 / grid).clip(-1, 1)
     fan = np.deg2rad(12.0) * (X - slide["cx"]) / slide["a"]
-    tx, ty = -gx / gnorm, -gy / gnorm
-    tx, ty = np.cos(fan) * tx - np.sin(fan) * ty, np.sin(fan) * tx + np.cos(fan) * ty
     mag = max_slide * taper * modul
-    d = np.stack([tx, ty, -gnorm], axis=-1) / np.sqrt(1 + gnorm ** 2)[..., None]
-    d *= mag[..., None]
+    d, gx, gy = downslope_field(smooth, grid, mag, fan)
     d[..., 2] -= 0.12 * max_slide * taper * (Y - slide["cy"]) / slide["b"]  # head sinks, toe bulges
 
-    v1 = np.column_stack([X.ravel(), Y.ravel(), heights.ravel()])
-    v2 = v1 + d.reshape(-1, 3)
-    tri = _grid_triangles(ny, nx)
-    cen = v1[tri].mean(axis=1)
-    region = np.zeros(len(tri), dtype=np.uint8)
-    region[_ellipse_r(cen[:, 0], cen[:, 1], slide) < 1.0] = SLIDE
-    region[_ellipse_r(cen[:, 0], cen[:, 1], geo_poor) < 1.0] = GEOMETRY_POOR
-    region[_ellipse_r(cen[:, 0], cen[:, 1], snow) < 1.0] = TEXTURE_POOR
-    terrain = Surface("terrain", v1, v2, tri, region, v1[:, :2].copy())
+    terrain = terrain_surface(X, Y, heights, d, [(slide, SLIDE), (geo_poor, GEOMETRY_POOR),
+                                                 (snow, TEXTURE_POOR)])
     scene = Scene(width, length, [terrain], xs, ys, heights)
 
     block = _make_block(scene, rng, grid, gx, gy)
@@ -190,6 +181,47 @@ def build_scene(width: float, length: float, grid: float, rng: np.random.Generat
                   "rigid_block": {k: v for k, v in block.items() if k != "surface"},
                   "boulders": boulders}
     return scene
+
+
+def flat_patch(X: np.ndarray, Y: np.ndarray, smooth: np.ndarray, full: np.ndarray,
+               patch: dict) -> np.ndarray:
+    """Heights ``full`` with a geometry-poor ``patch`` (ellipse): there the smooth surface's
+    best-fitting plane, blended in over the outer quarter of its radius."""
+    r_geo = _ellipse_r(X, Y, patch)
+    w_flat = _smoothstep((1.25 - r_geo) / 0.25)
+    inside = r_geo < 1.25
+    A = np.column_stack([X[inside], Y[inside], np.ones(inside.sum())])
+    coef = np.linalg.lstsq(A, smooth[inside], rcond=None)[0]
+    plane = coef[0] * X + coef[1] * Y + coef[2]
+    return (1.0 - w_flat) * full + w_flat * plane
+
+
+def downslope_field(smooth: np.ndarray, grid: float, mag: np.ndarray, turn: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(ny, nx, 3) displacement of length ``mag`` along the ``smooth`` surface's fall line
+    turned by ``turn`` (rad, about the vertical); also the surface's gradients gx, gy."""
+    gy, gx = np.gradient(smooth, grid)
+    gnorm = np.hypot(gx, gy) + 1e-9
+    tx, ty = -gx / gnorm, -gy / gnorm
+    tx, ty = np.cos(turn) * tx - np.sin(turn) * ty, np.sin(turn) * tx + np.cos(turn) * ty
+    d = np.stack([tx, ty, -gnorm], axis=-1) / np.sqrt(1 + gnorm ** 2)[..., None]
+    d *= mag[..., None]
+    return d, gx, gy
+
+
+def terrain_surface(X: np.ndarray, Y: np.ndarray, heights: np.ndarray, d: np.ndarray,
+                    patches: list[tuple[dict, int]]) -> Surface:
+    """The terrain mesh moved by ``d``; triangles inside each (ellipse, code) patch, later
+    ones on top, get its region code (the rest is stable)."""
+    ny, nx = heights.shape
+    v1 = np.column_stack([X.ravel(), Y.ravel(), heights.ravel()])
+    v2 = v1 + d.reshape(-1, 3)
+    tri = _grid_triangles(ny, nx)
+    cen = v1[tri].mean(axis=1)
+    region = np.zeros(len(tri), dtype=np.uint8)
+    for ellipse, code in patches:
+        region[_ellipse_r(cen[:, 0], cen[:, 1], ellipse) < 1.0] = code
+    return Surface("terrain", v1, v2, tri, region, v1[:, :2].copy())
 
 
 def _downslope(scene: Scene, gx: np.ndarray, gy: np.ndarray, x: float, y: float) -> np.ndarray:
@@ -206,30 +238,9 @@ def _make_block(scene: Scene, rng, grid: float, gx, gy) -> dict:
     cx, cy = W * (0.76 + rng.uniform(-0.03, 0.03)), L * (0.45 + rng.uniform(-0.04, 0.04))
     su, sv = 0.13 * W, 0.10 * L
     yaw = rng.uniform(-0.35, 0.35)
-    us = np.linspace(-su / 2, su / 2, max(int(su / grid), 2) + 1)
-    vs = np.linspace(-sv / 2, sv / 2, max(int(sv / grid), 2) + 1)
-    U, V = np.meshgrid(us, vs)
-    c, s = np.cos(yaw), np.sin(yaw)
-    x, y = cx + c * U - s * V, cy + s * U + c * V
+    U, V = slab_grid(su, sv, grid)
     thick = 1.0 + 0.25 * _noise_grid(*U.shape, 3.0, rng, 2.0 / grid) * 0.2
-    ground = scene.height(x, y)
-    top = np.column_stack([x.ravel(), y.ravel(), (ground + thick).ravel()])
-    nv, nu = U.shape
-    idx = np.arange(nv * nu).reshape(nv, nu)
-    ring = np.concatenate([idx[0, :], idx[1:, -1], idx[-1, -2::-1], idx[-2:0:-1, 0]])
-    bottom = top[ring].copy()
-    bottom[:, 2] = scene.height(bottom[:, 0], bottom[:, 1]) - 0.5
-    verts = np.vstack([top, bottom])
-    nb = len(ring)
-    k = np.arange(nb)
-    t0, t1 = ring[k], ring[(k + 1) % nb]
-    b0, b1 = len(top) + k, len(top) + (k + 1) % nb
-    walls = np.concatenate([np.column_stack([t0, b0, b1]), np.column_stack([t0, b1, t1])])
-    tri = np.vstack([_grid_triangles(nv, nu), walls]).astype(np.int32)
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(top[ring], axis=0), axis=1))])
-    uv = np.vstack([top[:, :2] + [517.0, 311.0],
-                    np.column_stack([arc + 733.0, bottom[:, 2]])])
-    uv[ring] = np.column_stack([arc + 733.0, top[ring, 2]])
+    verts, tri, uv = slab_mesh(scene, cx, cy, yaw, U, V, thick)
     distance = rng.uniform(1.0, 2.0)
     theta = np.deg2rad(rng.uniform(1.5, 4.0)) * rng.choice([-1, 1])
     t = _downslope(scene, gx, gy, cx, cy) * distance
@@ -242,8 +253,54 @@ def _make_block(scene: Scene, rng, grid: float, gx, gy) -> dict:
             "translation": t.tolist(), "rotation_deg": float(np.rad2deg(theta))}
 
 
-def _rock_mesh(rng, radius: float, grid: float) -> tuple[np.ndarray, np.ndarray]:
-    """A rough, slightly flattened icosphere of about ``grid`` edge length."""
+def slab_grid(su: float, sv: float, grid: float) -> tuple[np.ndarray, np.ndarray]:
+    """Local (u, v) grid of a slab's top, of about ``grid`` spacing, centred on zero."""
+    us = np.linspace(-su / 2, su / 2, max(int(su / grid), 2) + 1)
+    vs = np.linspace(-sv / 2, sv / 2, max(int(sv / grid), 2) + 1)
+    return np.meshgrid(us, vs)
+
+
+def slab_mesh(scene: Scene, cx: float, cy: float, yaw: float, U: np.ndarray, V: np.ndarray,
+              thick: np.ndarray, bevel: float = 0.0
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A slab standing ``thick`` above the terrain with walls down into it.
+
+    ``bevel`` (m) moves the walls' feet outwards: 0 gives vertical walls and sharp edges,
+    more a sloping edge zone that meets the ground that far out. Returns (verts, tri, uv).
+    """
+    c, s = np.cos(yaw), np.sin(yaw)
+    x, y = cx + c * U - s * V, cy + s * U + c * V
+    ground = scene.height(x, y)
+    top = np.column_stack([x.ravel(), y.ravel(), (ground + thick).ravel()])
+    nv, nu = U.shape
+    idx = np.arange(nv * nu).reshape(nv, nu)
+    ring = np.concatenate([idx[0, :], idx[1:, -1], idx[-1, -2::-1], idx[-2:0:-1, 0]])
+    bottom = top[ring].copy()
+    if bevel:
+        u, v = U.ravel()[ring], V.ravel()[ring]
+        ou = np.where(np.isclose(np.abs(u), U.max()), np.sign(u), 0.0)
+        ov = np.where(np.isclose(np.abs(v), V.max()), np.sign(v), 0.0)
+        bottom[:, 0] += bevel * (c * ou - s * ov)
+        bottom[:, 1] += bevel * (s * ou + c * ov)
+    bottom[:, 2] = scene.height(bottom[:, 0], bottom[:, 1]) - 0.5
+    verts = np.vstack([top, bottom])
+    nb = len(ring)
+    k = np.arange(nb)
+    t0, t1 = ring[k], ring[(k + 1) % nb]
+    b0, b1 = len(top) + k, len(top) + (k + 1) % nb
+    walls = np.concatenate([np.column_stack([t0, b0, b1]), np.column_stack([t0, b1, t1])])
+    tri = np.vstack([_grid_triangles(nv, nu), walls]).astype(np.int32)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(top[ring], axis=0), axis=1))])
+    uv = np.vstack([top[:, :2] + [517.0, 311.0],
+                    np.column_stack([arc + 733.0, bottom[:, 2]])])
+    uv[ring] = np.column_stack([arc + 733.0, top[ring, 2]])
+    return verts, tri, uv
+
+
+def _rock_mesh(rng, radius: float, grid: float, axes: tuple[float, float, float] = (1.0, 1.0, 0.75),
+               relief: float = 0.12) -> tuple[np.ndarray, np.ndarray]:
+    """A rough icosphere of about ``grid`` edge length, scaled by ``axes`` (default: slightly
+    flattened) with bumps of ``relief`` of the radius."""
     import open3d as o3d
 
     levels = int(np.clip(np.ceil(np.log2(max(radius * 1.1 / grid, 1.0))), 1, 6))
@@ -254,8 +311,8 @@ def _rock_mesh(rng, radius: float, grid: float) -> tuple[np.ndarray, np.ndarray]
     for k in range(2, 9):
         direction = rng.standard_normal(3)
         bump += rng.uniform(0.3, 1.0) / k * np.sin(k * 1.7 * v @ direction + rng.uniform(0, 6.3))
-    v *= (radius * (1.0 + 0.12 * bump / np.abs(bump).max()))[:, None]
-    v[:, 2] *= 0.75
+    v *= (radius * (1.0 + relief * bump / np.abs(bump).max()))[:, None]
+    v *= np.asarray(axes)
     return v, np.asarray(mesh.triangles, dtype=np.int32)
 
 
