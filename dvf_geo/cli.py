@@ -140,8 +140,10 @@ def main() -> None:
 
 @main.command()
 @click.argument("out", type=click.Path(file_okay=False))
-@click.option("--preset", type=click.Choice(["small", "medium", "large"]), default="small",
-              show_default=True, help="Scene size (source points: 150k, 500k, 2.2M).")
+@click.option("--preset", type=click.Choice(["small", "medium", "large", "random"]),
+              default="small", show_default=True,
+              help="Scene size (source points: 150k, 500k, 2.2M), or random: a different "
+                   "scene for every seed (docs/simulator.md).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
 @click.option("--pose-error-px", type=click.FloatRange(min=0), default=2.0, show_default=True,
               help="Error of the written camera poses, in pixels.")

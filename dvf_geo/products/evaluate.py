@@ -1,6 +1,7 @@
 """Scoring a displacement field against a simulated scene's ground truth.
 
-Metrics (overall and per region, outliers excluded):
+Metrics (overall and per region; outliers and vegetation clutter, which have no truth, left
+out):
 
 * ``coverage``: the contracts.md spatial coverage (voxels of side one mean scan
   resolution holding a valid estimate, over voxels holding source points);
@@ -39,6 +40,10 @@ from ..resolution import mean_resolution, spatial_coverage
 from .laz import read_dvf
 
 OUTLIER = 255
+#: The simulator's vegetation that is not the same surface in both epochs.
+CLUTTER = 254
+#: Region codes left out of every score.
+UNSCORED = (CLUTTER, OUTLIER)
 _COLUMNS = ("n_points", "coverage", "point_coverage", "accurate_coverage", "epe_median",
             "epe_p90")
 _TRUST = ("calibration", "confidently_wrong", "false_alarms", "detection", "normal_coverage",
@@ -199,7 +204,7 @@ def evaluate(dvf: str | os.PathLike, truth_dir: str | os.PathLike) -> dict:
     est = np.full_like(tdisp, np.nan)
     hit = idx >= 0
     est[hit] = est_raw[idx[hit]]
-    keep = region != OUTLIER
+    keep = ~np.isin(region, UNSCORED)
     unc = None
     if all(k in cloud.dims for k in _TRUST_DIMS):
         unc = {}
@@ -221,7 +226,7 @@ def evaluate(dvf: str | os.PathLike, truth_dir: str | os.PathLike) -> dict:
               "overall": _scores(xyz, est, tdisp, res, origin, unc), "regions": {}}
     if unc is not None:
         report["calibration_curve"] = calibration_curve(est, tdisp, unc)
-    for code in sorted(set(np.unique(region)) | {c for c in names if c != OUTLIER}):
+    for code in sorted(set(np.unique(region)) | {c for c in names if c not in UNSCORED}):
         sel = region == code
         if sel.any():
             report["regions"][names.get(int(code), str(code))] = _scores(

@@ -24,10 +24,14 @@ import numpy as np
 
 from ..errors import InputError, OutputExistsError
 from .acquire import acquire, random_origin
+from .random_scene import generate_random
 from .scene import REGIONS, build_scene
 from .texture import Lighting
 
-__all__ = ["PRESETS", "Preset", "simulate", "REGIONS"]
+__all__ = ["PRESETS", "Preset", "simulate", "REGIONS", "RANDOM"]
+
+#: The name of the random scene family.
+RANDOM = "random"
 
 
 @dataclass(frozen=True)
@@ -77,7 +81,8 @@ def simulate(out_dir: str | os.PathLike, preset: str | Preset = "small", seed: i
         Output folder; it must not exist unless ``overwrite``. The scene is built in a
         temporary sibling folder and renamed when complete.
     preset
-        A name in :data:`PRESETS`, or a :class:`Preset`.
+        A name in :data:`PRESETS`, a :class:`Preset`, or ``"random"``: the random scene
+        family, a different scene for every seed (docs/simulator.md).
     seed
         Random seed: the same seed gives the same scene.
     pose_error_px
@@ -99,8 +104,10 @@ def simulate(out_dir: str | os.PathLike, preset: str | Preset = "small", seed: i
         params, name = preset, "custom"
     elif preset in PRESETS:
         params, name = PRESETS[preset], preset
+    elif preset == RANDOM:
+        params, name = None, RANDOM
     else:
-        raise InputError(f"unknown preset {preset!r} (choose {', '.join(PRESETS)})")
+        raise InputError(f"unknown preset {preset!r} (choose {', '.join(PRESETS)}, {RANDOM})")
     out = Path(out_dir)
     if out.exists() and not overwrite:
         raise OutputExistsError("output exists (use --overwrite to replace it)", out)
@@ -108,7 +115,8 @@ def simulate(out_dir: str | os.PathLike, preset: str | Preset = "small", seed: i
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     try:
-        info = _generate(tmp, params, name, seed, pose_error_px, progress, images)
+        info = (generate_random(tmp, seed, pose_error_px, progress, images) if params is None
+                else _generate(tmp, params, name, seed, pose_error_px, progress, images))
         if out.exists():
             shutil.rmtree(out)
         os.replace(tmp, out)

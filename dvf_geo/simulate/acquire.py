@@ -209,7 +209,7 @@ def _write_images(out: Path, image_size: tuple[int, int], casters, stations, lig
 def _write_stations(path: Path, src, origin: np.ndarray, rng) -> list[dict]:
     """Pick check points on each region and write them with noisy measured vectors."""
     plan = [("slide", 1, 4), ("rigid_block", 2, 1), ("boulder", 3, 2), ("geometry_poor", 4, 1),
-            ("texture_poor", 5, 1), ("stable", 0, 2)]
+            ("texture_poor", 5, 1), ("stable", 0, 2), ("still_boulder", 6, 1)]
     rows = []
     for name, code, k in plan:
         idx = np.flatnonzero(src.region == code)
