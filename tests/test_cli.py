@@ -148,3 +148,13 @@ def test_bad_registration_error(tiny_scene, tmp_path, value, needle):
     assert r.exit_code == 2 and "--registration-error" in r.output and needle in r.output
     assert "Traceback" not in r.output and not (tmp_path / "o").exists()
 
+
+
+def test_simulate_random_preset(tmp_path):
+    r = _invoke("simulate", tmp_path / "r", "--preset", "random", "--seed", "3", "--no-images",
+                "-q")
+    assert r.exit_code == 0, r.output
+    info = json.loads((tmp_path / "r" / "scene.json").read_text())
+    assert info["preset"] == "random" and info["seed"] == 3
+    assert 70_000 < info["points"]["source"] < 440_000
+    assert "random_parameters" in info and "still_boulder" not in info["moving_regions"]

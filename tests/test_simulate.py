@@ -13,6 +13,7 @@ from dvf_geo.errors import InputError, OutputExistsError
 from dvf_geo.io import read_points
 from dvf_geo.products.laz import read_dvf
 from dvf_geo.simulate import PRESETS, simulate
+from dvf_geo.simulate.random_params import LOG_UNIFORM, RANGES, SHAPES, draw_parameters
 
 
 def test_files_and_georeference(tiny_scene):
@@ -129,8 +130,6 @@ def test_presets_sizes():
 
 # --- the random scene family --------------------------------------------------------------
 
-from dvf_geo.simulate.random_params import LOG_UNIFORM, RANGES, SHAPES, draw_parameters  # noqa: E402
-
 RANDOM_SEED = 27    # two set-ups, two blocks, still and moving boulders on the slide, clutter
 
 
@@ -158,7 +157,8 @@ def test_random_parameters_within_documented_ranges():
         assert area == pytest.approx(p["points"] * p["resolution_m"] ** 2, rel=1e-6)
         assert _inside(p["length_m"] / p["width_m"], "aspect")
         sc = p["scanner"]
-        assert _inside(sc["distance_m"], "distance_m") and _inside(sc["height_m"], "scanner_height_m")
+        assert _inside(sc["distance_m"], "distance_m")
+        assert _inside(sc["height_m"], "scanner_height_m")
         assert sc["setups"] in (1, 2)
         if sc["setups"] == 2:
             assert _inside(abs(sc["setup_offset_m"]) / p["width_m"], "setup_offset_frac")
@@ -235,7 +235,7 @@ def test_random_scene_files_parameters_and_regions(random_scene):
     n = info["points"]["source"]
     assert abs(n - p["points"]) < 0.05 * p["points"]
     assert info["regions"]["6"] == "still_boulder" and info["regions"]["254"] == "clutter"
-    assert "still_boulder" not in info["moving_regions"] and "clutter" not in info["moving_regions"]
+    assert not {"still_boulder", "clutter"} & set(info["moving_regions"])
     cloud, d, level = read_dvf(random_scene / "truth.laz")
     region = cloud.dims["Region"]
     for code in (0, 1, 2, 3, 6, 254, 255):
@@ -262,7 +262,8 @@ def test_random_scene_rigid_parts_and_still_boulders(random_scene):
     cloud, d, _ = read_dvf(random_scene / "truth.laz")
     region = cloud.dims["Region"]
     xyz = cloud.xyz - np.asarray(info["origin"])
-    parts = [(2, b["centre"], b, np.asarray(b["translation"])) for b in info["scene"]["rigid_blocks"]]
+    parts = [(2, b["centre"], b, np.asarray(b["translation"]))
+             for b in info["scene"]["rigid_blocks"]]
     parts += [(6 if g["still"] else 3, g["pivot"], g, np.asarray(g["translation"]))
               for g in info["scene"]["boulders"]]
     assert {code for code, *_ in parts} == {2, 3, 6}
@@ -328,3 +329,11 @@ def test_random_scene_same_seed_same_scene(random_scene, tmp_path):
     assert info["points"] == json.loads((random_scene / "scene.json").read_text())["points"]
     for name in ("source.laz", "target.laz", "truth.laz"):
         assert (tmp_path / "again" / name).read_bytes() == (random_scene / name).read_bytes()
+
+
+def test_docs_list_every_random_range():
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "simulator.md").read_text()
+    for key, (lo, hi) in RANGES.items():
+        assert f"| `{key}` | {lo:g} – {hi:g} |" in doc, key

@@ -28,7 +28,7 @@ from .random_scene import generate_random
 from .scene import REGIONS, build_scene
 from .texture import Lighting
 
-__all__ = ["PRESETS", "Preset", "simulate", "REGIONS", "RANDOM"]
+__all__ = ["PRESETS", "RANDOM", "REGIONS", "Preset", "simulate"]
 
 #: The name of the random scene family.
 RANDOM = "random"

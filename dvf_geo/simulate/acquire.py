@@ -83,7 +83,7 @@ def acquire(out: Path, scene: Scene, stations: dict[int, list[np.ndarray]],
     description (its ``timings_s`` holds the seconds so far); the whole description is
     written to ``scene.json`` and returned.
     """
-    timings = {k: v for k, v in head.pop("timings_s").items()}
+    timings = dict(head.pop("timings_s"))
     casters = {e: Caster(scene, e) for e in (1, 2)}
     n_setups = len(stations[1])
     windows = [scan_window(scene, casters[1], s, points // n_setups) for s in stations[1]]
@@ -127,11 +127,13 @@ def acquire(out: Path, scene: Scene, stations: dict[int, list[np.ndarray]],
         "stations": {f"epoch{e}": (s[0] + origin).tolist() for e, s in stations.items()},
         **({"setups": {f"epoch{e}": [(x + origin).tolist() for x in s]
                        for e, s in stations.items()},
-            "scan_steps_mrad": [w.step * 1e3 for w in windows]} if n_setups > 1 else {}),
+            "scan_steps_mrad": [w.step * 1e3 for w in windows]}
+           if n_setups > 1 else {}),
         "lighting": {f"epoch{e}": lg.to_dict() for e, lg in lights.items()},
         "points": {"source": len(scans[1].xyz), "target": len(scans[2].xyz)},
         "images_per_epoch": n_images, "image_size": list(image_size),
-        "pose_error_px": pose_error_px, "mean_resolution_m": resolution, "regions": {str(k): v for k, v in REGIONS.items()},
+        "pose_error_px": pose_error_px, "mean_resolution_m": resolution,
+        "regions": {str(k): v for k, v in REGIONS.items()},
         "region_counts": {name: int(np.sum(src.region == code))
                           for code, name in REGIONS.items()},
         "moving_regions": MOVING_REGIONS, "scene": _jsonable(scene.info), "check_points": rows,
@@ -191,7 +193,8 @@ def _write_images(out: Path, image_size: tuple[int, int], casters, stations, lig
         images = {}
         centre = stations[e] + np.array([0.0, 0.0, 0.12])
         for i, (pitch, yaw) in enumerate((a, b) for a in pitches for b in yaws):
-            report(f"images epoch {e}", 0.5 + 0.25 * (e - 1) + 0.25 * i / (len(yaws) * len(pitches)))
+            report(f"images epoch {e}",
+                   0.5 + 0.25 * (e - 1) + 0.25 * i / (len(yaws) * len(pitches)))
             R = _look(yaw + rng.normal(0, 0.01), pitch + rng.normal(0, 0.01))
             true_pose = ImagePose.from_center(i + 1, R, centre, 1, f"{name}_{i:03d}.png")
             img = render(casters[e], camera, true_pose, rays, texture, lights[e], rng)

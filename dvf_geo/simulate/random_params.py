@@ -21,44 +21,44 @@ RANGES: dict[str, tuple[float, float]] = {
     "setups": (1, 2),                     # set-ups per epoch
     "setup_offset_frac": (0.2, 0.6),      # second set-up's lateral offset / width
     # terrain
-    "slope_deg": (15.0, 50.0),
+    "slope_deg": (15.0, 50.0),            # mean slope angle
     "concavity": (0.0, 0.1),              # steepening up the slope, x length
     "relief_frac": (0.004, 0.03),         # large-scale undulation (std) / length
     "roughness_m": (0.005, 0.4),          # std of the fractal roughness (2 cells .. 10 m)
     "roughness_beta": (1.6, 3.4),         # its spectral slope (low: blocky, high: meadow)
     "ledges": (0, 4),                     # steps across the slope
-    "ledge_height_m": (0.2, 2.5),
+    "ledge_height_m": (0.2, 2.5),         # height of a step
     "ledge_width_m": (0.05, 1.0),         # width of the step's face (sharpness)
     # slide
     "slide_max_m": (0.1, 5.0),            # at most half the slide's shorter half-axis
     "slide_a_frac": (0.15, 0.35),         # half-axes / width, length
-    "slide_b_frac": (0.2, 0.4),
+    "slide_b_frac": (0.2, 0.4),           # (a across, b up the slope)
     "slide_veer_deg": (0.0, 40.0),        # largest turn of the direction from downslope
     "slide_strain": (-0.6, 0.6),          # > 0: toe faster (stretching), < 0: compression
     "slide_sink": (0.0, 0.2),             # head sinks, toe bulges (x the largest motion)
     "patch_frac": (0.25, 0.4),            # geometry- and texture-poor patches / slide axes
     # rigid blocks
-    "blocks": (0, 2),
+    "blocks": (0, 2),                     # p 0.2, 0.6, 0.2
     "block_size_frac": (0.06, 0.2),       # long side / shorter slope extent
-    "block_aspect": (1.0, 3.0),
+    "block_aspect": (1.0, 3.0),           # long / short side
     "block_thickness_m": (0.3, 3.0),      # at most half the short side
     "block_edge_frac": (0.0, 0.4),        # edge (transition) zone / short side; 0: sharp
-    "block_move_m": (0.2, 4.0),
-    "block_rotation_deg": (0.0, 10.0),
+    "block_move_m": (0.2, 4.0),           # translation
+    "block_rotation_deg": (0.0, 10.0),    # either sense
     "block_tilt": (0.0, 0.5),             # horizontal part of the rotation axis
     "direction_deg": (-30.0, 30.0),       # motion's plan direction from downslope
     # boulders
-    "boulder_groups": (0, 20),
+    "boulder_groups": (0, 20),            # drawn; fewer where they do not fit
     "cluster_members": (2, 4),            # a group is a touching cluster with p 0.3
     "boulder_size_m": (0.5, 4.0),         # longest axis, at most 0.15 x shorter extent
     "boulder_axis_b": (0.55, 1.0),        # middle / longest axis
     "boulder_axis_c": (0.4, 1.0),         # vertical / longest axis
     "boulder_burial": (0.03, 0.55),       # share of its height below ground (< 0.15 perched)
     "boulder_move_m": (0.0, 4.0),         # own motion on top of the ground's at its base
-    "boulder_roll_deg": (0.0, 40.0),
+    "boulder_roll_deg": (0.0, 40.0),      # about the horizontal across its path
     # vegetation clutter
     "clutter_cover": (0.0, 0.04),         # share of the slope under shrubs (0 with p 0.25)
-    "shrub_radius_m": (0.15, 1.0),
+    "shrub_radius_m": (0.15, 1.0),        # the scene's smallest and largest shrub
     "shrub_growth": (0.7, 1.4),           # size epoch 2 / epoch 1
     "leaf_jitter_m": (0.02, 0.2),         # leaves move that much between epochs
     "shrub_turnover": (0.0, 0.3),         # share of shrubs present in one epoch only
@@ -80,14 +80,13 @@ def _draw(rng: np.random.Generator, key: str) -> float:
 
 def draw_parameters(rng: np.random.Generator) -> dict:
     """Draw one scene of the random family (plain JSON types, metres and degrees)."""
-    g = lambda key: _draw(rng, key)  # noqa: E731
-    res, points = g("resolution_m"), int(round(g("points")))
+    g = lambda key: _draw(rng, key)
+    res, points = g("resolution_m"), round(g("points"))
     aspect, slope = g("aspect"), g("slope_deg")
     # points ~ slope area / res^2, the slope area being plan area / cos(slope)
     area = points * res ** 2 * np.cos(np.deg2rad(slope))
     width = float(np.sqrt(area / aspect))
     length = float(aspect * width)
-    short = min(width, length)
     p: dict = {"resolution_m": res, "points": points, "width_m": width,
                "length_m": length, "slope_deg": slope}
     p["scanner"] = {"distance_m": g("distance_m"), "height_m": g("scanner_height_m"),

@@ -16,9 +16,28 @@ import numpy as np
 from .acquire import acquire, random_origin
 from .random_params import draw_parameters
 from .rocks import boulder_mesh, shrubs
-from .scene import (BLOCK, BOULDER, GEOMETRY_POOR, SLIDE, STILL_BOULDER, TEXTURE_POOR, Scene,
-                    Surface, _downslope, _ellipse_r, _noise_grid, _rot_axis, _rot_z, _smoothstep,
-                    downslope_field, flat_patch, slab_grid, slab_mesh, terrain_surface)
+from .scene import (
+    BLOCK,
+    BOULDER,
+    GEOMETRY_POOR,
+    SLIDE,
+    STILL_BOULDER,
+    TEXTURE_POOR,
+    Scene,
+    Surface,
+    _downslope,
+    _ellipse_r,
+    _noise_grid,
+    _rot_axis,
+    _rot_z,
+    _smoothstep,
+    downslope_field,
+    flat_patch,
+    rotation_deg,
+    slab_grid,
+    slab_mesh,
+    terrain_surface,
+)
 from .texture import Lighting
 
 IMAGE_SIZE = (1280, 960)
@@ -28,10 +47,6 @@ def mesh_grid(p: dict) -> float:
     """Terrain mesh spacing (m) for drawn parameters: finer than the points, 4M nodes at most."""
     grid = float(np.clip(0.7 * p["resolution_m"], 0.03, 0.5))
     return max(grid, float(np.sqrt(p["width_m"] * p["length_m"] / 4e6)))
-
-
-def _rotation_deg(R: np.ndarray) -> float:
-    return float(np.rad2deg(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
 
 
 def _terrain(p: dict, grid: float, rng) -> tuple:
@@ -95,7 +110,7 @@ def _blocks(scene: Scene, p: dict, grid: float, rng, gx, gy) -> list[dict]:
         scene.surfaces.append(Surface(f"rigid_block-{i}", verts, v2, tri,
                                       np.full(len(tri), BLOCK, np.uint8), uv + [97.0 * i, 0]))
         info.append({"centre": centre.tolist(), "translation": t.tolist(),
-                     "rotation_deg": _rotation_deg(R), "rotation": R.tolist()})
+                     "rotation_deg": rotation_deg(R), "rotation": R.tolist()})
     return info
 
 
@@ -135,10 +150,10 @@ def _boulders(scene: Scene, p: dict, grid: float, rng, gx, gy, ground_motion) ->
                 + [1000.0 + 37 * gi + 5 * k, 90.0 * gi]
             scene.surfaces.append(Surface(f"boulder-{gi}.{k}", v1, v2, tri,
                                           np.full(len(tri), code, np.uint8), uv))
-        info.append({"centres": [c for c in np.asarray(centres).tolist()],
+        info.append({"centres": np.asarray(centres).tolist(),
                      "pivot": pivot.tolist(), "still": g["still"],
                      "base_displacement": base.tolist(), "own_translation": own.tolist(),
-                     "translation": (own + base).tolist(), "rotation_deg": _rotation_deg(R),
+                     "translation": (own + base).tolist(), "rotation_deg": rotation_deg(R),
                      "rotation": R.tolist()})
     return info
 
@@ -165,7 +180,7 @@ def build_random_scene(p: dict, grid: float, rng: np.random.Generator) -> Scene:
     surface, n_shrubs = shrubs(scene, rng, p["clutter"], ground_motion, avoid)
     if surface is not None:
         scene.surfaces.append(surface)
-    scene.info = {"slope_deg": p["slope_deg"], "slide": {k: v for k, v in s.items()},
+    scene.info = {"slope_deg": p["slope_deg"], "slide": dict(s),
                   "slide_max_displacement": float(np.linalg.norm(d, axis=-1).max()),
                   "rigid_blocks": blocks, "boulders": boulders, "shrubs": n_shrubs}
     return scene

@@ -115,6 +115,11 @@ def _rot_z(theta: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def rotation_deg(R: np.ndarray) -> float:
+    """Angle (degrees) of a rotation matrix."""
+    return float(np.rad2deg(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+
+
 def _rot_axis(axis: np.ndarray, theta: float) -> np.ndarray:
     k = axis / np.linalg.norm(axis)
     kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
@@ -356,6 +361,5 @@ def _make_boulders(scene: Scene, rng, grid, n: int, slide: dict, block: dict, gx
                                       np.full(len(tri), BOULDER, dtype=np.uint8), uv))
         placed.append((c1, radius))
         info.append({"centre": c1.tolist(), "radius": radius, "translation": (c2 - c1).tolist(),
-                     "rotation_deg": float(np.rad2deg(np.arccos(np.clip((np.trace(R) - 1) / 2,
-                                                                        -1, 1))))})
+                     "rotation_deg": rotation_deg(R)})
     return info
