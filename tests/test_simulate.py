@@ -130,7 +130,7 @@ def test_presets_sizes():
 
 # --- the random scene family --------------------------------------------------------------
 
-RANDOM_SEED = 27    # two set-ups, two blocks, still and moving boulders on the slide, clutter
+RANDOM_SEED = 107   # two set-ups and blocks, still and moving boulders on the slide, clutter
 
 
 @pytest.fixture(scope="module")
@@ -152,9 +152,10 @@ def test_random_parameters_within_documented_ranges():
     for p in draws:
         assert _inside(p["resolution_m"], "resolution_m") and _inside(p["points"], "points")
         assert _inside(p["slope_deg"], "slope_deg")
-        # the extent follows from the point budget: slope area = points x resolution^2
+        # the extent follows from the point budget: slope area = points x spacing^2
         area = p["width_m"] * p["length_m"] / np.cos(np.radians(p["slope_deg"]))
-        assert area == pytest.approx(p["points"] * p["resolution_m"] ** 2, rel=1e-6)
+        assert area == pytest.approx(p["points"] * p["spacing_m"] ** 2, rel=1e-6)
+        assert p["spacing_m"] > p["resolution_m"]
         assert _inside(p["length_m"] / p["width_m"], "aspect")
         sc = p["scanner"]
         assert _inside(sc["distance_m"], "distance_m")
@@ -234,6 +235,7 @@ def test_random_scene_files_parameters_and_regions(random_scene):
     assert len(info["setups"]["epoch1"]) == p["scanner"]["setups"] == 2
     n = info["points"]["source"]
     assert abs(n - p["points"]) < 0.05 * p["points"]
+    assert 0.6 < info["mean_resolution_m"] / p["resolution_m"] < 1.4
     assert info["regions"]["6"] == "still_boulder" and info["regions"]["254"] == "clutter"
     assert not {"still_boulder", "clutter"} & set(info["moving_regions"])
     cloud, d, level = read_dvf(random_scene / "truth.laz")

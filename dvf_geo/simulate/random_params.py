@@ -12,7 +12,7 @@ import numpy as np
 #: (low, high) of each drawn quantity; counts are inclusive integer ranges.
 RANGES: dict[str, tuple[float, float]] = {
     # sampling and extent
-    "resolution_m": (0.03, 0.4),          # mean point spacing on the slope
+    "resolution_m": (0.03, 0.4),          # mean resolution (nearest-neighbour distance)
     "points": (80_000, 400_000),          # source points per epoch (all set-ups)
     "aspect": (0.6, 1.6),                 # plan length (up the slope) / width
     # scanner
@@ -65,6 +65,9 @@ RANGES: dict[str, tuple[float, float]] = {
 }
 LOG_UNIFORM = {"resolution_m", "points", "roughness_m", "slide_max_m", "distance_m"}
 SHAPES = ("ellipsoidal", "faceted", "angular")
+#: Mean nearest-neighbour distance / density spacing sqrt(area / points) of the scans, by
+#: set-ups (one: a regular angular grid stretched along the slope; two: interleaved grids).
+NN_RATIO = {1: 0.75, 2: 0.6}
 #: Most shrubs on a slope (a cap on the clutter's triangles).
 MAX_SHRUBS = 600
 
@@ -82,15 +85,16 @@ def draw_parameters(rng: np.random.Generator) -> dict:
     """Draw one scene of the random family (plain JSON types, metres and degrees)."""
     g = lambda key: _draw(rng, key)
     res, points = g("resolution_m"), round(g("points"))
-    aspect, slope = g("aspect"), g("slope_deg")
-    # points ~ slope area / res^2, the slope area being plan area / cos(slope)
-    area = points * res ** 2 * np.cos(np.deg2rad(slope))
+    aspect, slope, setups = g("aspect"), g("slope_deg"), g("setups")
+    # points = slope area / spacing^2, the slope area being plan area / cos(slope)
+    spacing = res / NN_RATIO[setups]
+    area = points * spacing ** 2 * np.cos(np.deg2rad(slope))
     width = float(np.sqrt(area / aspect))
     length = float(aspect * width)
-    p: dict = {"resolution_m": res, "points": points, "width_m": width,
+    p: dict = {"resolution_m": res, "spacing_m": spacing, "points": points, "width_m": width,
                "length_m": length, "slope_deg": slope}
     p["scanner"] = {"distance_m": g("distance_m"), "height_m": g("scanner_height_m"),
-                    "lateral_m": float(rng.uniform(-0.1, 0.1) * width), "setups": g("setups")}
+                    "lateral_m": float(rng.uniform(-0.1, 0.1) * width), "setups": setups}
     if p["scanner"]["setups"] == 2:
         p["scanner"]["setup_offset_m"] = float(rng.choice([-1, 1]) * g("setup_offset_frac")
                                                * width)

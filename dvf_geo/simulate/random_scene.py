@@ -146,7 +146,7 @@ def _boulders(scene: Scene, p: dict, grid: float, rng, gx, gy, ground_motion) ->
         code = STILL_BOULDER if g["still"] else BOULDER
         for k, (v1, tri) in enumerate(meshes):
             v2 = (v1 - pivot) @ R.T + pivot + own + base
-            uv = v1[:, :2] - [cx, cy] + 0.6 * (v1[:, 2:3] - pivot[2]) * np.array([1.0, -1.0]) \
+            uv = v1[:, :2] - pivot[:2] + 0.6 * (v1[:, 2:3] - pivot[2]) * np.array([1.0, -1.0]) \
                 + [1000.0 + 37 * gi + 5 * k, 90.0 * gi]
             scene.surfaces.append(Surface(f"boulder-{gi}.{k}", v1, v2, tri,
                                           np.full(len(tri), code, np.uint8), uv))
