@@ -339,3 +339,25 @@ def test_docs_list_every_random_range():
     doc = (Path(__file__).resolve().parents[1] / "docs" / "simulator.md").read_text()
     for key, (lo, hi) in RANGES.items():
         assert f"| `{key}` | {lo:g} – {hi:g} |" in doc, key
+
+
+def test_random_clutter_is_not_the_same_surface_in_both_epochs():
+    from dvf_geo.simulate.random_scene import build_random_scene, mesh_grid
+
+    rng = np.random.default_rng(RANDOM_SEED)
+    p = draw_parameters(rng)
+    scene = build_random_scene(p, mesh_grid(p), rng)
+    clutter = next(s for s in scene.surfaces if s.name == "clutter")
+    terrain = scene.surfaces[0]
+    assert (clutter.region == 254).all() and scene.info["shrubs"] == p["clutter"]["shrubs"]
+    v1, v2 = clutter.v1.reshape(-1, 3, 3), clutter.v2.reshape(-1, 3, 3)
+    def area(v):
+        return np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
+
+    both = (area(v1) > 0) & (area(v2) > 0)
+    # shrubs come and go (collapsed in one epoch), the rest regrow and their leaves move
+    assert (~both).any() and both.mean() > 0.5
+    motion = (v2 - v1)[both].reshape(-1, 3)
+    ground = np.abs(terrain.v2 - terrain.v1).max()
+    assert np.std(motion - motion.mean(0), axis=0).max() > 0.3 * p["clutter"]["leaf_jitter_m"]
+    assert np.abs(motion).max() > ground + p["clutter"]["leaf_jitter_m"]
