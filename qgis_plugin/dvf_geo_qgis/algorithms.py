@@ -377,7 +377,7 @@ class PdalPipelineAlgorithm(DvfGeoAlgorithm):
 
 class SimulateAlgorithm(DvfGeoAlgorithm):
     PRESET, SEED, POSE_ERROR, OVERWRITE, OUTPUT = "PRESET", "SEED", "POSE_ERROR_PX", "OVERWRITE", "OUTPUT"
-    PRESETS = ("small", "medium", "large")
+    PRESETS = ("small", "medium", "large", "random")
 
     def name(self):
         return "simulate"
@@ -389,7 +389,9 @@ class SimulateAlgorithm(DvfGeoAlgorithm):
         return self.tr(
             "Generates a simulated two-epoch TLS scene (a landslide) with camera images and "
             "ground truth, to try the other algorithms (runs dvfgeo simulate).\n\n"
-            "Preset: scene size (source points: small 150k, medium 500k, large 2.2M).\n"
+            "Preset: scene size (source points: small 150k, medium 500k, large 2.2M), or "
+            "random: every seed draws a different slope (resolution, scanner, terrain, slide, "
+            "blocks, boulders, vegetation; 80k-400k points).\n"
             "Seed: random seed. Pose error: error of the written camera poses, in pixels.\n\n"
             "The output folder receives source.laz, target.laz, truth.laz, stations.csv, "
             "scene.json and the images/ and cameras/ folders of both epochs.")
