@@ -11,6 +11,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+#: A direction counts as fixed by a surface only where its normals vary along it by at least
+#: this much (mean of (n·u)² over the points): a flat neighbourhood verifies no in-plane
+#: motion, whatever the rest of its patch says (the uncertainty stage's local determinability
+#: and :func:`least_translation`).
+LOCAL_MIN_SCATTER = 0.002
+
 
 def rotation_angle(R: np.ndarray) -> np.ndarray:
     """(N,) rotation angles (degrees) of (N, 3, 3) rotation matrices."""
@@ -271,6 +277,38 @@ def icp(src: np.ndarray, group: np.ndarray, R: np.ndarray, t: np.ndarray, tree: 
         rmse = np.sqrt(np.bincount(group, np.where(inl, d, 0.0) ** 2, minlength=n)
                        / np.bincount(group, inl, minlength=n))
     return R, t, frac, rmse
+
+
+def least_translation(src: np.ndarray, group: np.ndarray, n: int, tree: cKDTree,
+                      tgt: np.ndarray, tgt_normals: np.ndarray, iterations: int,
+                      max_distance: float, min_scatter: float) -> np.ndarray:
+    """(n, 3) translations of each group from no motion onto the target's tangent planes,
+    moving only along the directions the surface fixes.
+
+    Point-to-plane steps whose normal matrix Σ n nᵀ / m is inverted only over eigen-
+    directions of at least ``min_scatter``: along a plane or a ridge axis the step is zero,
+    not a drift along the sampling's noise (the least change the data ask for).
+    """
+    t = np.zeros((n, 3))
+    for _ in range(iterations):
+        x = src + t[group]
+        d, j = tree.query(x, k=1, distance_upper_bound=max_distance, workers=-1)
+        w = np.isfinite(d).astype(np.float64)
+        jj = np.where(w > 0, j, 0)
+        nq = tgt_normals[jj]
+        r = np.einsum("ij,ij->i", x - tgt[jj], nq)
+        W = np.maximum(np.bincount(group, w, minlength=n), 1.0)
+        M = np.empty((n, 3, 3))
+        for a in range(3):
+            for b in range(a, 3):
+                M[:, a, b] = M[:, b, a] = np.bincount(group, w * nq[:, a] * nq[:, b],
+                                                      minlength=n) / W
+        g = np.column_stack([np.bincount(group, -w * nq[:, a] * r, minlength=n)
+                             for a in range(3)]) / W[:, None]
+        lam, V = np.linalg.eigh(M)
+        inv = np.where(lam >= min_scatter, 1.0 / np.maximum(lam, 1e-12), 0.0)
+        t += np.einsum("nik,nk,njk,nj->ni", V, inv, V, g)
+    return t
 
 
 def ambiguity(src: np.ndarray, group: np.ndarray, normals: np.ndarray, R: np.ndarray,

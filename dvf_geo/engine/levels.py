@@ -17,7 +17,8 @@ from ..config import RunConfig
 from .coarse2d import LiftedMatches, patch_votes
 from .coarse3d import PointMatches, centroids, patch_candidates
 from .epoch import Epoch, TileMatches
-from .fine import Anchors, ambiguity, apply, icp, normal_spread, ransac
+from .fine import (LOCAL_MIN_SCATTER, Anchors, ambiguity, apply, icp, least_translation,
+                   normal_spread, ransac)
 from .groups import argmin_by, expand_groups, pair_of_matches, rank_in_group
 from .refine import madd, madd_accept
 from .residual import patch_adjacency
@@ -182,6 +183,27 @@ def estimate_level(src: Epoch, tgt: Epoch, lab_s: np.ndarray, lab_t: np.ndarray,
     valid = (fits & (rmse <= fc.max_rmse_ratio * noise)
              & ((amb >= fc.min_distinctiveness) | anchored) & (moved <= cfg.max_displacement))
     st["residual_median"] = noise
+    # the patches left without a motion: the least translation from no motion onto the
+    # target along what their surface fixes, where it fits; a vector of rank 1 or 2 (a
+    # plane, a ridge) for the voxels that nothing else explains (see estimate_tile)
+    degenerate = np.flatnonzero(~valid)
+    if len(degenerate):
+        sub = np.flatnonzero(np.isin(lab_s[vox], degenerate))
+        slot = np.searchsorted(degenerate, lab_s[vox][sub])
+        t0 = least_translation(src.ds.xyz[vox][sub], slot, len(degenerate), tree,
+                               tgt.ds.xyz, tgt.normals, fc.icp_iterations,
+                               fc.icp_distance_factor * v, LOCAL_MIN_SCATTER)
+        eye = np.tile(np.eye(3), (len(degenerate), 1, 1))
+        Rd, td, fd, rd = icp(src.ds.xyz[vox][sub], slot, eye, t0, tree, tgt.ds.xyz, 0,
+                             *args[3:])
+        ok = (fd >= fc.min_inlier_fraction) & (rd <= fc.max_rmse_factor * v) \
+            & (rd <= fc.max_rmse_ratio * noise) \
+            & (np.linalg.norm(t0, axis=1) <= cfg.max_displacement)
+        f = degenerate[ok]
+        R[f], t[f], frac[f], rmse[f] = Rd[ok], td[ok], fd[ok], rd[ok]
+        out["degenerate"] = np.zeros(nv, bool)
+        out["degenerate"][vox] = np.isin(lab_s[vox], f)
+        st["degenerate_patches"] = int(len(f))
     lv = lab_s[vox]
     out["valid"][vox] = valid[lv]
     out["R"][vox], out["t"][vox] = R[lv], t[lv]

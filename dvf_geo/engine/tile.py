@@ -42,6 +42,7 @@ class TileEstimate:
     normal: np.ndarray         # (N, 3) unit normal of the source surface, oriented to +z
     normal_distance: np.ndarray  # (N,) displacement along the normal (m; NaN: out of reach)
     normal_variance: np.ndarray  # (N,) its variance (m²)
+    degenerate: np.ndarray     # (N,) bool, the vector is a degenerate fit's least translation
     resolution: float
     stats: dict
 
@@ -146,6 +147,16 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
         with timer.stage("fill"):
             chosen_v, vox = fill_components(src, tgt, chosen_v, vox, eligible, tree, cfg, rng,
                                             stats)
+    # what nothing else explains takes a level's degenerate motion (finest level first):
+    # the surface fixes its normal component, its covariance shows the free directions
+    degenerate = np.zeros(nv, bool)
+    for k, lev in enumerate(cfg.levels):
+        sel = (chosen_v == 0) & per_level[k].get("degenerate", np.zeros(nv, bool))
+        degenerate |= sel
+        for f in VOXEL_FIELDS:
+            vox[f][sel] = per_level[k][f][sel]
+        chosen_v[sel] = lev
+        stats[f"level{lev}"]["degenerate_voxels"] = int(sel.sum())
     # every original point takes the motion of its voxel
     pv = src.ds.point_voxel
     chosen = chosen_v[pv]
@@ -159,7 +170,7 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
     stats["estimated_points"] = int((chosen > 0).sum())
     return TileEstimate(disp, chosen.astype(np.uint8), patch, vox["madd"][pv], vox["rmse"][pv],
                         vox["frac"][pv], (vox["anchored"][pv] & (chosen > 0)).astype(np.uint8),
-                        cov, normal, nd, nvar, res, stats)
+                        cov, normal, nd, nvar, degenerate[pv], res, stats)
 
 
 def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,

@@ -24,6 +24,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..dimensions import FREE_VARIANCE, within_95
+from .fine import LOCAL_MIN_SCATTER
 
 #: Relative size of an information eigenvalue below which its direction counts as free.
 _FREE_RATIO = 1e-7
@@ -34,10 +35,6 @@ _FREE_RATIO = 1e-7
 #: samplings, vegetation), and an error proportional to the displacement (a rigid motion
 #: only approximates a deforming surface).
 RESIDUAL_FLOOR, RELATIVE_ERROR = 1.5, 0.02
-#: A direction counts as determined at a voxel only where the normals around it vary
-#: along it by at least this much (mean of (n·u)² over the voxel and its neighbours): a
-#: flat neighbourhood verifies no in-plane motion, whatever the rest of its patch says.
-LOCAL_MIN_SCATTER = 0.002
 #: Candidate motions tested against each motion's own fit: no motion and the motions of
 #: its neighbouring voxels, at most this many in all.
 ALTERNATIVES = 4

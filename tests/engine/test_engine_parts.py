@@ -7,7 +7,15 @@ import pytest
 from scipy.spatial import cKDTree
 
 from dvf_geo.config import PartitionConfig, RunConfig, load_config
-from dvf_geo.engine.fine import ambiguity, apply, icp, kabsch, ransac
+from dvf_geo.engine.fine import (
+    LOCAL_MIN_SCATTER,
+    ambiguity,
+    apply,
+    icp,
+    kabsch,
+    least_translation,
+    ransac,
+)
 from dvf_geo.engine.integrate import integrate_levels
 from dvf_geo.engine.partition import partition
 from dvf_geo.engine.refine import madd, madd_accept
@@ -148,6 +156,35 @@ def test_kabsch_ransac_icp_recover_motions():
                          np.zeros((1, 3)), ftree, flat, np.tile([0, 0, 1.0], (len(flat), 1)),
                          0.3, 0.5)
     assert amb_flat[0] < 1.3                                 # flat: ambiguous
+
+
+@pytest.mark.parametrize("kind", ["plane", "ridge"])
+def test_least_translation_moves_only_along_what_the_surface_fixes(kind):
+    """Two samplings of a plane (or a ridge along y) shifted by (0.3, 0.2, 0.05): the
+    translation is the shift's part that the surface fixes (z; x and z for the ridge), and
+    nothing along the free directions, where ICP drifts with the sampling."""
+    rng = np.random.default_rng(0)
+
+    def sample(n):
+        xy = rng.uniform(0, 6, (n, 2))
+        z = 0.3 * np.sin(1.5 * xy[:, 0]) if kind == "ridge" else 0.0 * xy[:, 0]
+        return np.column_stack([xy, z + rng.normal(0, 0.003, n)])
+
+    src, tgt = sample(3000), sample(3000) + [0.3, 0.2, 0.05]
+    slope = 0.45 * np.cos(1.5 * tgt[:, 0]) if kind == "ridge" else 0.0 * tgt[:, 0]
+    nrm = np.column_stack([-slope, np.zeros(len(tgt)), np.ones(len(tgt))])
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    tree = cKDTree(tgt)
+    inner = np.all((src[:, :2] > 1) & (src[:, :2] < 5), axis=1)
+    group = np.zeros(int(inner.sum()), np.int64)
+    t = least_translation(src[inner], group, 1, tree, tgt, nrm, 8, 0.6, LOCAL_MIN_SCATTER)[0]
+    if kind == "plane":
+        assert abs(t[2] - 0.05) < 0.005 and np.hypot(t[0], t[1]) < 1e-6
+    else:
+        assert abs(t[2] - 0.05) < 0.01 and abs(t[0] - 0.3) < 0.03 and abs(t[1]) < 1e-6
+    R, t6, _, _ = icp(src[inner], group, np.eye(3)[None], np.zeros((1, 3)), tree, tgt, 8,
+                      0.6, 0.1, nrm)
+    assert kind == "ridge" or np.hypot(t6[0, 0], t6[0, 1]) > np.hypot(t[0], t[1])
 
 
 def test_level_integration_priority():

@@ -45,8 +45,8 @@ def test_unexplained_target_is_what_no_moved_estimate_reaches():
 
 def test_unexplained_patches_only_add_estimates(tiny_scene):
     """Without refits (by residual or by turn), the pass fills voxels the levels left empty
-    and changes no estimate; with them, it changes only a few estimates, to its own (level
-    1) motions."""
+    (or held only as a degenerate fit's least translation) and changes no other estimate;
+    with them, it changes only a few estimates, to its own (level 1) motions."""
     src, tgt = read_points(tiny_scene / "source.laz"), read_points(tiny_scene / "target.laz")
     runs = [estimate_tile(src.xyz, tgt.xyz,
                           RunConfig(fine=FineConfig(unexplained_patches=u, refit_ratio=r,
@@ -58,10 +58,10 @@ def test_unexplained_patches_only_add_estimates(tiny_scene):
     st = on.stats["unexplained"]
     assert st["source_voxels"] > 0 and st["target_voxels"] > 0 and st["source_patches"] > 0
     assert st["refit_voxels"] == 0
-    had = off.level > 0
+    had = (off.level > 0) & ~off.degenerate
     np.testing.assert_array_equal(on.displacement[had], off.displacement[had])
     np.testing.assert_array_equal(on.level[had], off.level[had])
-    added = (on.level > 0) & ~had
+    added = (on.level > 0) & ~had & ~on.degenerate
     assert set(np.unique(on.level[added])) <= {1}
     assert np.isfinite(on.displacement[added]).all() and np.isfinite(on.residual[added]).all()
     assert "refused_voxels" in st and "point_matches" in st

@@ -164,3 +164,33 @@ def test_round_trip_closes_for_a_consistent_pair_only():
     bad = round_trip(pts, d, cov, back_pts, -d + [0.1, 0, 0], cov, 0.2)
     none = round_trip(pts, d, cov, back_pts + 5.0, -d, cov, 0.2)
     assert good.tolist() == [1] * 5 and bad.tolist() == [0] * 5 and none.tolist() == [0] * 5
+
+
+def test_smooth_ground_gets_degenerate_vectors_not_refusals():
+    """A smooth tilted meadow (2 mm roughness) lifted 4 cm along z: no patch is distinctive,
+    yet every part gets a vector (its least translation) whose free in-plane directions
+    show in the rank, and whose normal component is the lift's."""
+    from dvf_geo.config import RunConfig
+    from dvf_geo.dimensions import largest_sigma, uncertainty_dimensions
+    from dvf_geo.engine.tile import estimate_tile
+
+    rng = np.random.default_rng(3)
+
+    def sample(n):
+        xy = rng.uniform(0, 24, (n, 2))
+        z = 0.3 * xy[:, 1] + 0.2 * np.sin(xy[:, 0] / 7.0) + rng.normal(0, 0.002, n)
+        return np.column_stack([xy, z])
+
+    src, tgt = sample(40_000), sample(40_000) + [0.0, 0.0, 0.04]
+    est = estimate_tile(src, tgt, RunConfig(max_displacement=1.0))
+    assert sum(est.stats[f"level{k}"].get("valid_patches", 0) for k in (1, 2, 3)) < 5
+    has = est.level > 0
+    assert has.mean() > 0.9 and est.degenerate[has].mean() > 0.9
+    unc = uncertainty_dimensions(est.displacement, est.covariance, est.normal,
+                                 est.normal_distance, est.normal_variance, 0.0)
+    deg = has & est.degenerate
+    assert np.median(unc["DVFRank"][deg]) < 3
+    assert (largest_sigma(unc)[deg] > 1.0).mean() > 0.9        # the free directions
+    dn = np.einsum("ij,ij->i", est.displacement[deg], est.normal[deg])
+    assert np.median(np.abs(dn - 0.04 * est.normal[deg, 2])) < 0.005
+    assert np.median(np.linalg.norm(est.displacement[deg], axis=1)) < 0.06   # no drift
