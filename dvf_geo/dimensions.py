@@ -37,6 +37,9 @@ DETERMINED_LIMIT = 1e4
 FREE_VARIANCE = 1e6
 #: 0.95 quantiles of χ² with 1, 2 and 3 degrees of freedom.
 CHI2_95 = np.array([np.nan, 3.841459, 5.991465, 7.814728])
+#: The 95 % quantile of χ² with 6 degrees of freedom: the likelihood-ratio bound between two
+#: rigid motions of one fit.
+CHI2_6_95 = 12.591587
 #: The six covariance entries, in the order of a stored (N, 6) covariance.
 COVARIANCE_NAMES = ("DVFCovXX", "DVFCovXY", "DVFCovXZ", "DVFCovYY", "DVFCovYZ", "DVFCovZZ")
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))

@@ -5,7 +5,9 @@ MADD (:mod:`.refine`) and fitted by RANSAC on their point matches; with the cent
 translations of the most similar target patches, no motion and the motions of adjacent
 patches they form the hypotheses that a short ICP scores (:class:`_Scorer`). Each patch's
 winner gets a final ICP on all its voxels (anchored by image matches where the geometry
-leaves it free, :mod:`.fine`) and the validity tests.
+leaves it free, :mod:`.fine`) and the validity tests. Each patch's least translation (from no
+motion, only along what its surface fixes) replaces a winner that fits no better, and is kept
+as the degenerate motion of a patch that has no valid one.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..config import RunConfig
+from ..dimensions import CHI2_6_95
 from .coarse2d import LiftedMatches, patch_votes
 from .coarse3d import PointMatches, centroids, patch_candidates
 from .epoch import Epoch, TileMatches
@@ -183,27 +186,30 @@ def estimate_level(src: Epoch, tgt: Epoch, lab_s: np.ndarray, lab_t: np.ndarray,
     valid = (fits & (rmse <= fc.max_rmse_ratio * noise)
              & ((amb >= fc.min_distinctiveness) | anchored) & (moved <= cfg.max_displacement))
     st["residual_median"] = noise
-    # the patches left without a motion: the least translation from no motion onto the
-    # target along what their surface fixes, where it fits; a vector of rank 1 or 2 (a
-    # plane, a ridge) for the voxels that nothing else explains (see estimate_tile)
-    degenerate = np.flatnonzero(~valid)
-    if len(degenerate):
-        sub = np.flatnonzero(np.isin(lab_s[vox], degenerate))
-        slot = np.searchsorted(degenerate, lab_s[vox][sub])
-        t0 = least_translation(src.ds.xyz[vox][sub], slot, len(degenerate), tree,
-                               tgt.ds.xyz, tgt.normals, fc.icp_iterations,
-                               fc.icp_distance_factor * v, LOCAL_MIN_SCATTER)
-        eye = np.tile(np.eye(3), (len(degenerate), 1, 1))
-        Rd, td, fd, rd = icp(src.ds.xyz[vox][sub], slot, eye, t0, tree, tgt.ds.xyz, 0,
-                             *args[3:])
-        ok = (fd >= fc.min_inlier_fraction) & (rd <= fc.max_rmse_factor * v) \
-            & (rd <= fc.max_rmse_ratio * noise) \
-            & (np.linalg.norm(t0, axis=1) <= cfg.max_displacement)
-        f = degenerate[ok]
-        R[f], t[f], frac[f], rmse[f] = Rd[ok], td[ok], fd[ok], rd[ok]
-        out["degenerate"] = np.zeros(nv, bool)
-        out["degenerate"][vox] = np.isin(lab_s[vox], f)
-        st["degenerate_patches"] = int(len(f))
+    # every patch's least translation from no motion onto the target along what its
+    # surface fixes (a plane, a ridge leave directions free), where it fits:
+    t0 = least_translation(src.ds.xyz[vox], lab_s[vox], ns, tree, tgt.ds.xyz, tgt.normals,
+                           fc.icp_iterations, fc.icp_distance_factor * v, LOCAL_MIN_SCATTER)
+    Rd, td, fd, rd = icp(src.ds.xyz[vox], lab_s[vox], np.tile(np.eye(3), (ns, 1, 1)), t0,
+                         tree, tgt.ds.xyz, 0, *args[3:])
+    least = (fd >= fc.min_inlier_fraction) & (rd <= fc.max_rmse_factor * v) \
+        & (rd <= fc.max_rmse_ratio * noise) & (np.linalg.norm(t0, axis=1) <= cfg.max_displacement)
+    # - a valid motion that fits no better than it gives way to it (the least change: the
+    #   95 % likelihood-ratio bound on the truncated residuals, as in the uncertainty stage)
+    m = np.bincount(lab_s[vox], minlength=ns)
+    tau2 = (fc.inlier_factor * v) ** 2
+    with np.errstate(invalid="ignore"):
+        excess = m * (fd * rd ** 2 + (1 - fd) * tau2 - np.nan_to_num(frac * rmse ** 2)
+                      - (1 - frac) * tau2)
+        simpler = valid & least & ~anchored & (excess <= CHI2_6_95 * rmse ** 2)
+    # - a patch left without a motion takes it as a vector of rank 1 or 2 for the voxels
+    #   that nothing else explains (see estimate_tile)
+    take = simpler | (~valid & least)
+    R[take], t[take], frac[take], rmse[take] = Rd[take], td[take], fd[take], rd[take]
+    out["degenerate"] = np.zeros(nv, bool)
+    out["degenerate"][vox] = (~valid & least)[lab_s[vox]]
+    st["degenerate_patches"] = int((~valid & least).sum())
+    st["least_change_patches"] = int(simpler.sum())
     lv = lab_s[vox]
     out["valid"][vox] = valid[lv]
     out["R"][vox], out["t"][vox] = R[lv], t[lv]

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..dimensions import FREE_VARIANCE, within_95
+from ..dimensions import CHI2_6_95, FREE_VARIANCE, within_95
 from .fine import LOCAL_MIN_SCATTER
 
 #: Relative size of an information eigenvalue below which its direction counts as free.
@@ -38,7 +38,6 @@ RESIDUAL_FLOOR, RELATIVE_ERROR = 1.5, 0.02
 #: Candidate motions tested against each motion's own fit: no motion and the motions of
 #: its neighbouring voxels, at most this many in all.
 ALTERNATIVES = 4
-_CHI2_6 = 12.591587            # the 95 % quantile of χ² with 6 degrees of freedom
 #: Cylinder of the M3C2-like normal distance, in voxels: radius and half-length.
 CYLINDER_RADIUS, CYLINDER_HALF_LENGTH = 2.5, 5.0
 _CYLINDER_VOXELS = 32          # nearest voxels searched for each cylinder
@@ -180,7 +179,7 @@ class MotionCovariance:
         r = np.einsum("ij,ij->i", y - tgt[jj], tgt_normals[jj])
         cost = np.bincount(rep, np.where(hit, np.minimum(r * r, tau * tau), tau * tau),
                            minlength=len(owner))
-        good = cost - cost0[owner] <= _CHI2_6 * var[owner]
+        good = cost - cost0[owner] <= CHI2_6_95 * var[owner]
         alt_R = np.full((n, ALTERNATIVES, 3, 3), np.nan)
         alt_t = np.full((n, ALTERNATIVES, 3), np.nan)
         alt_R[owner[good], slot[good]] = cand_R[other[good]]
