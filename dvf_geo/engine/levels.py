@@ -16,7 +16,6 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..config import RunConfig
-from ..dimensions import CHI2_6_95
 from .coarse2d import LiftedMatches, patch_votes
 from .coarse3d import PointMatches, centroids, patch_candidates
 from .epoch import Epoch, TileMatches
@@ -188,20 +187,23 @@ def estimate_level(src: Epoch, tgt: Epoch, lab_s: np.ndarray, lab_t: np.ndarray,
     st["residual_median"] = noise
     # every patch's least translation from no motion onto the target along what its
     # surface fixes (a plane, a ridge leave directions free), where it fits:
-    t0 = least_translation(src.ds.xyz[vox], lab_s[vox], ns, tree, tgt.ds.xyz, tgt.normals,
+    # (estimated on at most 4 x score_points voxels of each patch, tested on all of them)
+    few = vox[rank_in_group(lab_s[vox], np.random.default_rng(cfg.seed).random(len(vox)))
+              < 4 * fc.score_points]
+    t0 = least_translation(src.ds.xyz[few], lab_s[few], ns, tree, tgt.ds.xyz, tgt.normals,
                            fc.icp_iterations, fc.icp_distance_factor * v, LOCAL_MIN_SCATTER)
     Rd, td, fd, rd = icp(src.ds.xyz[vox], lab_s[vox], np.tile(np.eye(3), (ns, 1, 1)), t0,
                          tree, tgt.ds.xyz, 0, *args[3:])
     least = (fd >= fc.min_inlier_fraction) & (rd <= fc.max_rmse_factor * v) \
         & (rd <= fc.max_rmse_ratio * noise) & (np.linalg.norm(t0, axis=1) <= cfg.max_displacement)
-    # - a valid motion that fits no better than it gives way to it (the least change: the
-    #   95 % likelihood-ratio bound on the truncated residuals, as in the uncertainty stage)
+    # - a valid motion that fits no better than it (no smaller truncated sum of squared
+    #   residuals) gives way to it: the least change the data ask for
     m = np.bincount(lab_s[vox], minlength=ns)
     tau2 = (fc.inlier_factor * v) ** 2
     with np.errstate(invalid="ignore"):
         excess = m * (fd * rd ** 2 + (1 - fd) * tau2 - np.nan_to_num(frac * rmse ** 2)
                       - (1 - frac) * tau2)
-        simpler = valid & least & ~anchored & (excess <= CHI2_6_95 * rmse ** 2)
+        simpler = valid & least & ~anchored & (excess <= 0.0)
     # - a patch left without a motion takes it as a vector of rank 1 or 2 for the voxels
     #   that nothing else explains (see estimate_tile)
     take = simpler | (~valid & least)
