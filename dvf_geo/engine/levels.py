@@ -178,6 +178,9 @@ def estimate_level(src: Epoch, tgt: Epoch, lab_s: np.ndarray, lab_t: np.ndarray,
         f = flat[ok]
         R[f], t[f], frac[f], rmse[f] = Ra[ok], ta[ok], fa[ok], ra[ok]
         anchored[f] = True
+        # the anchors that hold an anchored motion inform its covariance too
+        held = ok[anchors.group] & (anchors.residuals(Ra, ta) <= anchors.threshold)
+        out["anchors"] = (anchors.p[held], anchors.q[held], flat[anchors.group[held]])
     moved = np.linalg.norm(apply(R, t, np.arange(ns), scorer.centroid) - scorer.centroid, axis=1)
     fits = (frac >= fc.min_inlier_fraction) & (rmse <= fc.max_rmse_factor * v)
     # the typical residual of this level's fits is the noise scale of the data

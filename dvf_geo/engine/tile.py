@@ -165,7 +165,7 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
     patch = np.where(chosen > 0, vox["patch"][pv], -1)
     with timer.stage("uncertainty"):
         cov, normal, nd, nvar = _uncertainty(src, tgt, chosen_v, vox, pv, s_local, disp, tree,
-                                             cfg, stats)
+                                             cfg, stats, _anchors(per_level, cfg.levels))
     progress("tile done", 1.0)
     stats["estimated_points"] = int((chosen > 0).sum())
     return TileEstimate(disp, chosen.astype(np.uint8), patch, vox["madd"][pv], vox["rmse"][pv],
@@ -173,20 +173,36 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
                         cov, normal, nd, nvar, degenerate[pv], res, stats)
 
 
+def _anchors(per_level: list[dict], levels) -> tuple[np.ndarray, ...] | None:
+    """The anchors that hold the levels' anchored motions: source and target points, level
+    and patch of their motion."""
+    parts = [(r["anchors"], lev) for r, lev in zip(per_level, levels) if "anchors" in r]
+    if not parts:
+        return None
+    return (np.concatenate([a[0] for a, _ in parts]), np.concatenate([a[1] for a, _ in parts]),
+            np.concatenate([np.full(len(a[2]), lev) for a, lev in parts]),
+            np.concatenate([a[2] for a, _ in parts]))
+
+
 def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
                  s_local: np.ndarray, disp: np.ndarray, tree: cKDTree, cfg: RunConfig,
-                 stats: dict) -> tuple[np.ndarray, ...]:
+                 stats: dict, anchors: tuple[np.ndarray, ...] | None = None
+                 ) -> tuple[np.ndarray, ...]:
     """Per point: the vector's covariance (N, 6), the normal, the normal distance and its
     variance (see :mod:`.uncertainty`)."""
     v = src.ds.size
-    motion = np.where(chosen_v > 0, motion_key(chosen_v, vox["patch"]), -1)
+    keys = motion_key(np.r_[chosen_v, anchors[2] if anchors else []].astype(np.int64),
+                      np.r_[vox["patch"], anchors[3] if anchors else []].astype(np.int64))
+    motion = np.where(chosen_v > 0, keys[:len(chosen_v)], -1)
+    held = (anchors[0], anchors[1], keys[len(chosen_v):]) if anchors else None
     mc = MotionCovariance(src.ds.xyz, src.neighbours, motion, vox["R"], vox["t"], tree,
-                          tgt.ds.xyz, tgt.normals, cfg.fine.inlier_factor * v)
+                          tgt.ds.xyz, tgt.normals, cfg.fine.inlier_factor * v, held)
     full = mc.at(pv, s_local, vox["R"][pv], vox["t"][pv])
     has = np.isfinite(disp).all(axis=1)
     scatter = np.zeros((len(chosen_v), 3, 3))
     est_v = np.flatnonzero(chosen_v > 0)
     scatter[est_v] = local_scatter(src.normals, src.neighbours, est_v)
+    scatter[vox["anchored"] & (chosen_v > 0)] = np.eye(3)    # the images fix the rest
     sd = np.where(mc.group >= 0, mc.residual_sd[np.maximum(mc.group, 0)], np.nan)
     full = calibrated(full, scatter[pv], sd[pv], disp)
     cov = packed_covariance(full)

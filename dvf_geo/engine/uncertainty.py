@@ -81,12 +81,16 @@ class MotionCovariance:
 
     def __init__(self, xyz: np.ndarray, neighbours: np.ndarray, motion: np.ndarray,
                  R: np.ndarray, t: np.ndarray, tree: cKDTree, tgt: np.ndarray,
-                 tgt_normals: np.ndarray, inlier_distance: float) -> None:
+                 tgt_normals: np.ndarray, inlier_distance: float,
+                 anchors: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> None:
         vox = np.flatnonzero(motion >= 0)
         self.ids, g = np.unique(motion[vox], return_inverse=True)
         n = len(self.ids)
         self.group = np.full(len(xyz), -1, np.int64)
         self.group[vox] = g
+        self.first = np.zeros(n, np.int64)
+        self.first[g[::-1]] = vox[::-1]                # one voxel of each motion
+        self._R, self._t = R, t
         y = np.einsum("nij,nj->ni", R[vox], xyz[vox]) + t[vox]
         cnt = np.maximum(np.bincount(g, minlength=n), 1)
         self.centre = np.column_stack([np.bincount(g, y[:, k], minlength=n) for k in range(3)]) \
@@ -110,7 +114,11 @@ class MotionCovariance:
         var = np.where(fitted, var, noise2)
         self.residual_sd = np.sqrt(var)
         self.inflation = self._correlation(vox, r, ok, neighbours, var)
-        self.theta = self._invert(H, var * self.inflation)
+        H = H / (var * self.inflation)[:, None, None]
+        self._held = self._held_anchors(anchors, R, t) if anchors is not None else None
+        if self._held is not None:
+            H = H + self._anchor_information()
+        self.theta = self._invert(H, np.ones(n))
         cost = np.where(ok, np.minimum(r * r, inlier_distance ** 2), inlier_distance ** 2)
         self.alt_R, self.alt_t = self._plausible(
             xyz, vox, g, neighbours, motion, R, t, tree, tgt, tgt_normals, inlier_distance,
@@ -139,6 +147,55 @@ class MotionCovariance:
         rho = np.clip(np.nan_to_num(rho), 0.0, 1.0)
         return 1.0 + neighbours.shape[1] * rho
 
+    def _held_anchors(self, anchors, R: np.ndarray, t: np.ndarray):
+        """The anchors (lifted image matches ``p`` → ``q`` of the motions ``motion``) of
+        this tile's motions: their motion, points and pooled residual variance per axis."""
+        p, q, motion = anchors
+        n = len(self.ids)
+        if n == 0 or len(p) == 0:
+            return None
+        pos = np.minimum(np.searchsorted(self.ids, motion), n - 1)
+        hit = self.ids[pos] == motion
+        if not hit.any():
+            return None
+        ga, p, q = pos[hit], p[hit], q[hit]
+        r = np.einsum("nij,nj->ni", R[self.first[ga]], p) + t[self.first[ga]] - q
+        return ga, p, q, max(float(np.mean(r * r)), 1e-8)
+
+    def _anchor_information(self) -> np.ndarray:
+        """(n, 6, 6) information of the held anchors about each motion: a point-to-point
+        term per axis, weighted by the anchors' residual variance over their number."""
+        ga, p, q, var = self._held
+        f = self.first[ga]
+        # the motions' R, t at their first voxel are those of every voxel of the motion
+        a = np.einsum("nij,nj->ni", self._R[f], p) + self._t[f] - self.centre[ga]
+        rows = np.vstack([np.hstack([np.cross(a, np.broadcast_to(e, a.shape))
+                                     / self.scale[ga][:, None], np.broadcast_to(e, a.shape)])
+                          for e in np.eye(3)])
+        # the anchors of one motion share their images' pose errors: together they know the
+        # motion about as well as one of them (their residual spread), not N times better
+        count = np.maximum(np.bincount(ga, minlength=len(self.ids)), 1)
+        return _group_sums(np.tile(ga, 3), rows, len(self.ids)) / (var * count[:, None, None])
+
+    def _anchor_excess(self, owner: np.ndarray, R_alt: np.ndarray, t_alt: np.ndarray
+                       ) -> np.ndarray:
+        """Per (owner, alternative) pair: how much worse the alternative explains the owner
+        motion's anchors, in units of their variance (0 where it has none)."""
+        if self._held is None:
+            return np.zeros(len(owner))
+        ga, p, q, var = self._held
+        order = np.argsort(ga, kind="stable")
+        start = np.r_[0, np.cumsum(np.bincount(ga, minlength=len(self.ids)))]
+        size = start[owner + 1] - start[owner]
+        rep = np.repeat(np.arange(len(owner)), size)
+        ai = order[start[owner][rep] + np.arange(len(rep)) - np.repeat(np.cumsum(size) - size,
+                                                                        size)]
+        f = self.first[ga[ai]]
+        y_alt = np.einsum("nij,nj->ni", R_alt[rep], p[ai]) + t_alt[rep]
+        y_own = np.einsum("nij,nj->ni", self._R[f], p[ai]) + self._t[f]
+        d = np.sum((y_alt - q[ai]) ** 2, axis=1) - np.sum((y_own - q[ai]) ** 2, axis=1)
+        return np.bincount(rep, d, minlength=len(owner)) / var
+
     def _plausible(self, xyz, vox, g, neighbours, motion, R, t, tree, tgt, tgt_normals,
                    tau: float, cost0: np.ndarray, var: np.ndarray):
         """Per motion, the other motions that fit its voxels about as well (see
@@ -147,8 +204,7 @@ class MotionCovariance:
         motion's own by less than the 95 % likelihood-ratio bound, χ²₆ times the residual
         variance (correlation included): the data do not tell the two motions apart."""
         n, V = len(self.ids), len(xyz)
-        first = np.zeros(n, np.int64)
-        first[g[::-1]] = vox[::-1]                     # one voxel of each motion
+        first = self.first
         cand_R = np.concatenate([np.eye(3)[None], R[first]])   # 0: no motion
         cand_t = np.concatenate([np.zeros((1, 3)), t[first]])
         # candidates: no motion, and the motions that neighbouring voxels hold
@@ -179,7 +235,9 @@ class MotionCovariance:
         r = np.einsum("ij,ij->i", y - tgt[jj], tgt_normals[jj])
         cost = np.bincount(rep, np.where(hit, np.minimum(r * r, tau * tau), tau * tau),
                            minlength=len(owner))
-        good = cost - cost0[owner] <= CHI2_6_95 * var[owner]
+        excess = (cost - cost0[owner]) / var[owner] \
+            + self._anchor_excess(owner, cand_R[other], cand_t[other])
+        good = excess <= CHI2_6_95
         alt_R = np.full((n, ALTERNATIVES, 3, 3), np.nan)
         alt_t = np.full((n, ALTERNATIVES, 3), np.nan)
         alt_R[owner[good], slot[good]] = cand_R[other[good]]

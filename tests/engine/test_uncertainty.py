@@ -194,3 +194,30 @@ def test_smooth_ground_gets_degenerate_vectors_not_refusals():
     dn = np.einsum("ij,ij->i", est.displacement[deg], est.normal[deg])
     assert np.median(np.abs(dn - 0.04 * est.normal[deg, 2])) < 0.005
     assert np.median(np.linalg.norm(est.displacement[deg], axis=1)) < 0.06   # no drift
+
+
+def test_image_anchors_fix_the_in_plane_directions_of_a_flat_patch():
+    """A plane's fit leaves its in-plane directions free; the anchors (lifted image matches)
+    of its motion fix them, with a variance from the anchors' own residuals; no motion, which
+    the plane fits as well but the anchors do not, is not a plausible alternative."""
+    rng = np.random.default_rng(5)
+    xyz, nrm = _surface("plane")
+    n = len(xyz)
+    shift = np.array([0.3, 0.2, 0.0])
+    tgt = xyz + shift + rng.normal(0, 0.005, xyz.shape) * nrm
+    motion = np.zeros(n, np.int64)
+    R, t = np.tile(np.eye(3), (n, 1, 1)), np.tile(shift, (n, 1))
+    nb = cKDTree(xyz).query(xyz, k=9)[1][:, 1:]
+    args = (xyz, nb, motion, R, t, cKDTree(tgt), tgt, nrm, 0.5)
+    free = MotionCovariance(*args).at(np.arange(n), xyz, R, t)
+    p = xyz[rng.choice(n, 40, replace=False)]
+    q = p + shift + rng.normal(0, 0.02, p.shape)
+    held = MotionCovariance(*args, (p, q, np.zeros(40, np.int64)))
+    cov = held.at(np.arange(n), xyz, R, t)
+    assert (np.linalg.eigvalsh(free)[:, -1] >= FREE_VARIANCE).all()
+    lam = np.linalg.eigvalsh(cov)
+    assert (lam[:, -1] < 1e-2).all()                       # all three directions determined
+    # about the anchors' own spread (2 cm per axis): they share their images' pose errors,
+    # so 40 of them do not know the motion 40 times better than one
+    sx = np.sqrt(cov[:, 0, 0])
+    assert 0.01 < np.median(sx) < 0.05
