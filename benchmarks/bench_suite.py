@@ -159,7 +159,8 @@ def tables(results: dict[str, dict[str, dict]]) -> str:
         reps = [rep[m] for rep in results.values() if m in rep]
         cells = []
         for k in SCENE_SCORES:
-            v = [_wrong(r["overall"]) if k == "wrong" else r["overall"].get(k) for r in reps]
+            v = [_wrong(r["overall"]) if k == "wrong" else r["overall"].get(k) for r in reps
+                 if k != "confidently_wrong" or r["overall"].get("calibration") is not None]
             v = np.array([x for x in v if x is not None], dtype=np.float64)
             worst = (np.min(v) if k in ("accurate_coverage", "calibration") else np.max(v)) \
                 if len(v) else None
