@@ -168,8 +168,8 @@ class EstimateAlgorithm(DvfGeoAlgorithm):
             "Parallel workers: 0 runs the tiles one after the other; N runs them on a local "
             "Dask cluster of N worker processes (large epochs, best as COPC files).\n\n"
             "The output folder receives displacements.laz, displacements.gpkg (layers "
-            "'displacements', 'arrows' and 'normal_distances'), run.json and, unless disabled, report.html. The "
-            "GeoPackage layers are loaded with their styles; the LAZ is loaded as a point cloud "
+            "'displacements', 'arrows' and 'normal_distances'), run.json and, unless "
+            "disabled, report.html. The GeoPackage layers are loaded with their styles; the LAZ is loaded as a point cloud "
             "layer when this QGIS build can read it.")
 
     def initAlgorithm(self, config=None):
