@@ -169,8 +169,8 @@ class EstimateAlgorithm(DvfGeoAlgorithm):
             "Dask cluster of N worker processes (large epochs, best as COPC files).\n\n"
             "The output folder receives displacements.laz, displacements.gpkg (layers "
             "'displacements', 'arrows' and 'normal_distances'), run.json and, unless "
-            "disabled, report.html. The GeoPackage layers are loaded with their styles; the LAZ is loaded as a point cloud "
-            "layer when this QGIS build can read it.")
+            "disabled, report.html. The GeoPackage layers are loaded with their styles; the "
+            "LAZ is loaded as a point cloud layer when this QGIS build can read it.")
 
     def initAlgorithm(self, config=None):
         pc_filter = self.tr("Point clouds (*.las *.laz *.copc.laz *.ply);;All files (*.*)")
