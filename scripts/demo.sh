@@ -27,4 +27,4 @@ $DVF evaluate --dvf "$OUT/dvf/displacements.laz" --truth "$OUT/scene" --json "$O
 echo "== comparison with the simulated check points (GNSS / total station), and the report"
 $DVF compare --dvf "$OUT/dvf/displacements.laz" --stations "$OUT/scene/stations.csv" \
   --out "$OUT/compare" --overwrite
-$DVF report "$OUT/dvf" --compare "$OUT/compare" --overwrite
+$DVF report "$OUT/dvf" --compare "$OUT/compare" --truth "$OUT/scene" --overwrite
