@@ -12,7 +12,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..config import RunConfig
-from ..dimensions import packed_covariance
+from ..dimensions import DETERMINED_LIMIT, packed_covariance
 from ..progress import silent
 from ..resolution import mean_resolution
 from ..timing import Timer
@@ -165,7 +165,8 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
     patch = np.where(chosen > 0, vox["patch"][pv], -1)
     with timer.stage("uncertainty"):
         cov, normal, nd, nvar = _uncertainty(src, tgt, chosen_v, vox, pv, s_local, disp, tree,
-                                             cfg, stats, _anchors(per_level, cfg.levels))
+                                             cfg, stats, _anchors(per_level, cfg.levels),
+                                             degenerate[pv] & (chosen > 0))
     progress("tile done", 1.0)
     stats["estimated_points"] = int((chosen > 0).sum())
     return TileEstimate(disp, chosen.astype(np.uint8), patch, vox["madd"][pv], vox["rmse"][pv],
@@ -186,10 +187,11 @@ def _anchors(per_level: list[dict], levels) -> tuple[np.ndarray, ...] | None:
 
 def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
                  s_local: np.ndarray, disp: np.ndarray, tree: cKDTree, cfg: RunConfig,
-                 stats: dict, anchors: tuple[np.ndarray, ...] | None = None
-                 ) -> tuple[np.ndarray, ...]:
+                 stats: dict, anchors: tuple[np.ndarray, ...] | None = None,
+                 degenerate: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
     """Per point: the vector's covariance (N, 6), the normal, the normal distance and its
-    variance (see :mod:`.uncertainty`)."""
+    variance (see :mod:`.uncertainty`); ``disp`` of the ``degenerate`` points (least
+    translations) loses its components along their free directions, in place."""
     v = src.ds.size
     keys = motion_key(np.r_[chosen_v, anchors[2] if anchors else []].astype(np.int64),
                       np.r_[vox["patch"], anchors[3] if anchors else []].astype(np.int64))
@@ -205,6 +207,12 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
     scatter[vox["anchored"] & (chosen_v > 0)] = np.eye(3)    # the images fix the rest
     sd = np.where(mc.group >= 0, mc.residual_sd[np.maximum(mc.group, 0)], np.nan)
     full = calibrated(full, scatter[pv], sd[pv], disp)
+    if degenerate is not None and degenerate.any():
+        # a least translation keeps, at each point, only what that point's neighbourhood
+        # determines: along its free directions the least change is none
+        lam, V = np.linalg.eigh(full[degenerate])
+        keep = (lam < DETERMINED_LIMIT).astype(np.float64)
+        disp[degenerate] = np.einsum("nik,nk,njk,nj->ni", V, keep, V, disp[degenerate])
     cov = packed_covariance(full)
     normal = src.normals[pv]
     # the vector's normal component where the vector determines it (within a voxel), else
