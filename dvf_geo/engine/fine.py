@@ -11,6 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .groups import group_outer_sums
+
 #: A direction counts as fixed by a surface only where its normals vary along it by at least
 #: this much (mean of (n·u)² over the points): a flat neighbourhood verifies no in-plane
 #: motion, whatever the rest of its patch says (the uncertainty stage's local determinability
@@ -298,11 +300,7 @@ def least_translation(src: np.ndarray, group: np.ndarray, n: int, tree: cKDTree,
         nq = tgt_normals[jj]
         r = np.einsum("ij,ij->i", x - tgt[jj], nq)
         W = np.maximum(np.bincount(group, w, minlength=n), 1.0)
-        M = np.empty((n, 3, 3))
-        for a in range(3):
-            for b in range(a, 3):
-                M[:, a, b] = M[:, b, a] = np.bincount(group, w * nq[:, a] * nq[:, b],
-                                                      minlength=n) / W
+        M = group_outer_sums(group, nq * w[:, None], n) / W[:, None, None]
         g = np.column_stack([np.bincount(group, -w * nq[:, a] * r, minlength=n)
                              for a in range(3)]) / W[:, None]
         lam, V = np.linalg.eigh(M)

@@ -51,3 +51,13 @@ def expand_groups(ptr: np.ndarray, groups: np.ndarray, cap: int | None = None):
     h = np.repeat(np.arange(len(groups)), size)
     start = np.repeat(np.cumsum(size) - size, size)
     return h, np.repeat(ptr[groups], size) + np.arange(len(h)) - start
+
+
+def group_outer_sums(group: np.ndarray, rows: np.ndarray, n: int) -> np.ndarray:
+    """(n, k, k) sums of the outer products of ``rows`` (Q, k) per group id in [0, n)."""
+    k = rows.shape[1]
+    H = np.empty((n, k, k))
+    for i in range(k):
+        for j in range(i, k):
+            H[:, i, j] = H[:, j, i] = np.bincount(group, rows[:, i] * rows[:, j], minlength=n)
+    return H

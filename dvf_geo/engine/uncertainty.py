@@ -25,6 +25,7 @@ from scipy.spatial import cKDTree
 
 from ..dimensions import CHI2_6_95, FREE_VARIANCE, within_95
 from .fine import LOCAL_MIN_SCATTER
+from .groups import expand_groups, group_outer_sums
 
 #: Relative size of an information eigenvalue below which its direction counts as free.
 _FREE_RATIO = 1e-7
@@ -50,15 +51,6 @@ def _cross_matrix(a: np.ndarray) -> np.ndarray:
     return np.stack([np.stack([z, -a[:, 2], a[:, 1]], -1),
                      np.stack([a[:, 2], z, -a[:, 0]], -1),
                      np.stack([-a[:, 1], a[:, 0], z], -1)], 1)
-
-
-def _group_sums(group: np.ndarray, rows: np.ndarray, n: int) -> np.ndarray:
-    """(n, 6, 6) sums of the outer products of ``rows`` (Q, 6) per group."""
-    H = np.empty((n, 6, 6))
-    for i in range(6):
-        for j in range(i, 6):
-            H[:, i, j] = H[:, j, i] = np.bincount(group, rows[:, i] * rows[:, j], minlength=n)
-    return H
 
 
 class MotionCovariance:
@@ -104,7 +96,7 @@ class MotionCovariance:
         nq = tgt_normals[jj]
         r = np.where(ok, np.einsum("ij,ij->i", y - tgt[jj], nq), 0.0)
         rows = np.hstack([np.cross(a, nq) / self.scale[g][:, None], nq]) * ok[:, None]
-        H = _group_sums(g, rows, n)
+        H = group_outer_sums(g, rows, n)
         m = np.bincount(g, ok, minlength=n)
         ss = np.bincount(g, r * r, minlength=n)
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -121,7 +113,7 @@ class MotionCovariance:
         self.theta = self._invert(H, np.ones(n))
         cost = np.where(ok, np.minimum(r * r, inlier_distance ** 2), inlier_distance ** 2)
         self.alt_R, self.alt_t = self._plausible(
-            xyz, vox, g, neighbours, motion, R, t, tree, tgt, tgt_normals, inlier_distance,
+            xyz, vox, g, neighbours, R, t, tree, tgt, tgt_normals, inlier_distance,
             np.bincount(g, cost, minlength=n), var * self.inflation)
 
     def _correlation(self, vox: np.ndarray, r: np.ndarray, ok: np.ndarray,
@@ -175,7 +167,7 @@ class MotionCovariance:
         # the anchors of one motion share their images' pose errors: together they know the
         # motion about as well as one of them (their residual spread), not N times better
         count = np.maximum(np.bincount(ga, minlength=len(self.ids)), 1)
-        return _group_sums(np.tile(ga, 3), rows, len(self.ids)) / (var * count[:, None, None])
+        return group_outer_sums(np.tile(ga, 3), rows, len(self.ids)) / (var * count[:, None, None])
 
     def _anchor_excess(self, owner: np.ndarray, R_alt: np.ndarray, t_alt: np.ndarray
                        ) -> np.ndarray:
@@ -184,19 +176,16 @@ class MotionCovariance:
         if self._held is None:
             return np.zeros(len(owner))
         ga, p, q, var = self._held
-        order = np.argsort(ga, kind="stable")
         start = np.r_[0, np.cumsum(np.bincount(ga, minlength=len(self.ids)))]
-        size = start[owner + 1] - start[owner]
-        rep = np.repeat(np.arange(len(owner)), size)
-        ai = order[start[owner][rep] + np.arange(len(rep)) - np.repeat(np.cumsum(size) - size,
-                                                                        size)]
+        rep, pos = expand_groups(start, owner)
+        ai = np.argsort(ga, kind="stable")[pos]
         f = self.first[ga[ai]]
         y_alt = np.einsum("nij,nj->ni", R_alt[rep], p[ai]) + t_alt[rep]
         y_own = np.einsum("nij,nj->ni", self._R[f], p[ai]) + self._t[f]
         d = np.sum((y_alt - q[ai]) ** 2, axis=1) - np.sum((y_own - q[ai]) ** 2, axis=1)
         return np.bincount(rep, d, minlength=len(owner)) / var
 
-    def _plausible(self, xyz, vox, g, neighbours, motion, R, t, tree, tgt, tgt_normals,
+    def _plausible(self, xyz, vox, g, neighbours, R, t, tree, tgt, tgt_normals,
                    tau: float, cost0: np.ndarray, var: np.ndarray):
         """Per motion, the other motions that fit its voxels about as well (see
         :data:`ALTERNATIVES`): (n, K, 3, 3) rotations and (n, K, 3) translations, NaN where
@@ -222,12 +211,9 @@ class MotionCovariance:
         other = np.concatenate([np.zeros(n, np.int64), other[keep]])
         slot = np.concatenate([np.zeros(n, np.int64), rank[keep] + 1])
         # each candidate applied to every voxel of its owner
-        by_group = np.argsort(g, kind="stable")
         start = np.r_[0, np.cumsum(np.bincount(g, minlength=n))]
-        size = start[owner + 1] - start[owner]
-        rep = np.repeat(np.arange(len(owner)), size)
-        pos = np.arange(len(rep)) - np.repeat(np.cumsum(size) - size, size)
-        vx = vox[by_group[start[owner][rep] + pos]]
+        rep, pos = expand_groups(start, owner)
+        vx = vox[np.argsort(g, kind="stable")[pos]]
         y = np.einsum("nij,nj->ni", cand_R[other][rep], xyz[vx]) + cand_t[other][rep]
         d, j = tree.query(y, k=1, distance_upper_bound=tau, workers=-1)
         hit = np.isfinite(d)
