@@ -81,7 +81,16 @@ def _child(queue, scene: Path, out: Path, method: str, toml: str, images: bool) 
     info = run(scene / "source.laz", scene / "target.laz", out, cfg, method, overwrite=True,
                log=lambda m: None, **(_image_args(scene) if images else {}))
     wall = time.perf_counter() - t
-    queue.put((info["timings_s"], wall, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss))
+    queue.put((info["timings_s"], wall, _peak_kib()))
+
+
+def _peak_kib() -> int:
+    """This process's peak resident memory (KiB): VmHWM, which a spawned child does not
+    inherit from its parent (ru_maxrss does)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1])
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 
 
 def measure(scene: Path, out: Path, method: str, toml: str, images: bool = False):

@@ -39,11 +39,14 @@ LONE_STAR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "lo
     / "lone-star.laz"
 
 
-def lone_star_scene(out: Path) -> Path:
-    """The lone-star split as a scene folder that ``evaluate`` reads (truth.laz, scene.json)."""
+def lone_star_scene(out: Path, crop: bool = True, thin: int = 1) -> Path:
+    """The lone-star split as a scene folder that ``evaluate`` reads (truth.laz, scene.json):
+    the 20 m x 20 m crop (``crop``) or the whole scan, keeping every ``thin``-th point."""
     scan = read_points(LONE_STAR)
     lo = scan.xyz.min(axis=0)
-    keep = np.all((scan.xyz[:, :2] >= lo[:2] + 5) & (scan.xyz[:, :2] < lo[:2] + 25), axis=1)
+    keep = np.all((scan.xyz[:, :2] >= lo[:2] + 5) & (scan.xyz[:, :2] < lo[:2] + 25), axis=1) \
+        if crop else np.ones(len(scan), bool)
+    keep[np.arange(len(keep)) % thin != 0] = False
     part = scan.subset(np.flatnonzero(keep))
     half = np.random.default_rng(0).random(len(part)) < 0.5
     src, tgt = part.subset(np.flatnonzero(half)), part.subset(np.flatnonzero(~half))

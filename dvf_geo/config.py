@@ -98,6 +98,10 @@ class CoarseConfig:
     pooling: str = "mean"
     #: Nearest feature neighbours kept per source keypoint (within max displacement).
     k_point_matches: int = 2
+    #: Descriptor search within the maximum displacement: "auto" (exact where it looks at
+    #: few targets, else an inverted file whose cost does not grow with the radius),
+    #: "exact" or "inverted" (see dvf_geo.engine.search).
+    search: str = "auto"
     #: Also propose, per source patch, the target patch most voted by point matches.
     votes: bool = True
     #: Per source patch, the centroid translations to its k most similar target patches
@@ -354,6 +358,8 @@ def validate(cfg: RunConfig) -> None:
          f"unknown descriptor {cfg.descriptor.name!r} (fpfh, or a learned one with a "
          "checkpoint)"),
         (cfg.coarse.pooling in ("mean", "max"), "coarse.pooling must be mean or max"),
+        (cfg.coarse.search in ("auto", "exact", "inverted"),
+         "coarse.search must be auto, exact or inverted"),
         (cfg.refinement.thresholds in MADD_PRESETS,
          f"refinement.thresholds must be one of {', '.join(MADD_PRESETS)}"),
         (cfg.fine.min_matches >= 3, "fine.min_matches must be >= 3"),

@@ -103,7 +103,7 @@ def estimate_level(src: Epoch, tgt: Epoch, lab_s: np.ndarray, lab_t: np.ndarray,
     if ns <= 0 or nt <= 0:
         return out
     cand = patch_candidates(lab_s, lab_t, src.ds.xyz, tgt.ds.xyz, src.kp, tgt.kp, src.feat,
-                            tgt.feat, matches, cfg.max_displacement, cfg.coarse) \
+                            tgt.feat, matches, cfg.max_displacement, cfg.coarse, cfg.seed) \
         if len(src.kp) and len(tgt.kp) else None
     hyp = _Hypotheses()
     # 1. the paper's coarse matches (3D and 2D patch matches) -> MADD -> robust Kabsch on

@@ -94,7 +94,7 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
     progress("point matches", 0.4)
     with timer.stage("point_matches"):
         i, j, c = feature_matches(src.ds.xyz[src.kp], src.feat, tgt.ds.xyz[tgt.kp], tgt.feat,
-                                  cfg.max_displacement, cfg.coarse.k_point_matches)
+                                  cfg.max_displacement, cfg.coarse, cfg.seed)
         matches = PointMatches(src.kp[i], tgt.kp[j], c)
         tree = cKDTree(tgt.ds.xyz)
     stats = {"mode": mode if use2d else "3d", "resolution": res,

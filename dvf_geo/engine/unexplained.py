@@ -74,7 +74,7 @@ def unexplained_pass(src: Epoch, tgt: Epoch, estimated: np.ndarray, R: np.ndarra
     in_s, in_t = lab_s[src.kp] >= 0, lab_t[tgt.kp] >= 0     # keypoints in the components
     ks, kt = src.kp[in_s], tgt.kp[in_t]
     i, j, c = feature_matches(src.ds.xyz[ks], src.feat[in_s], tgt.ds.xyz[kt], tgt.feat[in_t],
-                              cfg.max_displacement, cfg.coarse.k_point_matches)
+                              cfg.max_displacement, cfg.coarse, cfg.seed)
     matches = PointMatches(ks[i], kt[j], c)
     lifted = pm.lifted.subset(lab_s[pm.lifted.src] >= 0) if len(pm.lifted) else None
     sub = TileMatches(src, tgt, matches, lifted)
