@@ -249,8 +249,14 @@ def compare(dvf, stations, out, radius, columns, stations_crs, station_radius, o
 @click.option("--scheduler", metavar="ADDRESS",
               help="Run the tile pairs on an existing Dask cluster (e.g. tcp://host:8786); "
               "its workers need dvf-geo, the inputs and OUT on shared storage.")
+@click.option("--memory", default="auto", show_default=True, metavar="SIZE",
+              help="Memory budget of the run, all processes together (e.g. 8GB; auto: 75 % "
+              "of the machine's). Each tile's need is estimated first: fewer workers run "
+              "where the budget holds fewer, and a tile that needs more stops the run "
+              "before any work.")
 @click.option("--worker-memory", default="auto", show_default=True, metavar="SIZE",
-              help="Memory limit of each local worker (e.g. 4GB; auto: RAM / workers).")
+              help="Memory limit of each local worker (e.g. 4GB; auto: the budget / "
+              "workers).")
 @click.option("--copc", is_flag=True, help="Also write displacements.copc.laz, a COPC copy "
               "of the field (streamed from displacements.laz).")
 @click.option("--check", type=click.Choice(["backward"]), default=None,
@@ -262,7 +268,8 @@ def compare(dvf, stations, out, radius, columns, stations_crs, station_radius, o
 @overwrite_option
 @progress_options
 def run(source, target, out, mode, source_images, source_cameras, target_images,
-        target_cameras, method, config_path, workers, scheduler, worker_memory, copc, check,
+        target_cameras, method, config_path, workers, scheduler, memory, worker_memory, copc,
+        check,
         max_displacement, registration_error, overwrite, progress, quiet):
     """Estimate the displacement field from SOURCE to TARGET.
 
@@ -278,7 +285,7 @@ def run(source, target, out, mode, source_images, source_cameras, target_images,
                       registration_error=registration_error, check=check)
     info = _run(source, target, out, cfg, method, overwrite, progress, progress.log,
                 source_images, source_cameras, target_images, target_cameras, workers,
-                scheduler, worker_memory, copc)
+                scheduler, worker_memory, copc, memory)
     if not quiet:
         click.echo(json.dumps({k: info[k] for k in ("method", "mode", "counts", "coverage")}
                               | {"total_s": info["timings_s"]["total"]}))

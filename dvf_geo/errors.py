@@ -42,5 +42,9 @@ class ConfigError(InputError):
     """A configuration value or file is invalid."""
 
 
+class ResourceError(DvfGeoError):
+    """The run cannot be done within a limit of the machine (memory, disk)."""
+
+
 class OutputExistsError(DvfGeoError):
     """An output exists and ``--overwrite`` was not given."""

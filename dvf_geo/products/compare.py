@@ -23,7 +23,6 @@ determined directions; ``nn_agree95`` = 1 where eᵀ(Σ + Σs)⁺e ≤ χ²_r (t
 from __future__ import annotations
 
 import csv
-import io
 import math
 import os
 from collections import Counter
@@ -36,6 +35,7 @@ import numpy as np
 from ..atomic import atomic_path, prepare_out_dir, write_json
 from ..dimensions import COVARIANCE_NAMES, full_covariance, mahalanobis, within_95
 from ..errors import InputError
+from ..io.table import Table, read_table
 from ..progress import silent
 from .gis import write_layers
 from .laz import read_dvf
@@ -94,12 +94,6 @@ def parse_station_radius(items: Iterable[str]) -> dict[str, float]:
     return out
 
 
-def _delimiter(header_line: str) -> str:
-    counts = {c: header_line.count(c) for c in (",", ";", "\t")}
-    best = max(counts, key=counts.get)
-    return best if counts[best] else ","
-
-
 def _float(text: str) -> float:
     """The number in ``text``; NaN where it is none or not finite."""
     try:
@@ -109,34 +103,27 @@ def _float(text: str) -> float:
     return value if math.isfinite(value) else math.nan
 
 
-def _number(text: str, path: Path, line: int, name: str, column: str) -> float:
-    value = _float(text)
+def _number(table: Table, text: str, line: int, name: str, column: str) -> float:
+    value = table.number(text)
     if math.isnan(value):
+        mark = " (this file writes decimal commas)" if table.decimal == "," else ""
         raise InputError(f"row {line} (station {name!r}), column {column}: {text!r} is not a "
-                         "finite number", path)
+                         f"finite number{mark}", table.path)
     return value
 
 
 def read_stations(path: str | os.PathLike, columns: dict[str, str] | None = None) -> Stations:
     """Read a stations CSV: a header with ``name,x,y,z,dx,dy,dz`` (or the names ``columns``
-    maps them to) and any other columns; comma, semicolon or tab separated; UTF-8.
+    maps them to) and any other columns, as spreadsheets save it (separator, decimal mark
+    and encoding detected: :mod:`dvf_geo.io.table`).
 
     Raises
     ------
     InputError
         Missing file or columns, an empty file, non-numeric values, duplicate names.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise InputError("file not found" if not path.exists() else "not a file", path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except (UnicodeDecodeError, OSError) as exc:
-        raise InputError(f"cannot read as UTF-8 text ({exc})", path) from None
-    if not text.strip():
-        raise InputError("empty stations file", path)
-    reader = csv.reader(io.StringIO(text), delimiter=_delimiter(text.splitlines()[0]))
-    header = [h.strip() for h in next(reader)]
+    table = read_table(path, "stations")
+    path, header = table.path, table.header
     dup = sorted({h for h in header if header.count(h) > 1})
     if dup:
         raise InputError(f"duplicate column name(s) {', '.join(dup)}", path)
@@ -148,20 +135,13 @@ def read_stations(path: str | os.PathLike, columns: dict[str, str] | None = None
                          "map other names with --columns)", path)
     pos = {k: header.index(field[k]) for k in FIELDS}
     names, lines, numbers, rows = [], [], [], []
-    for row in reader:
-        if not any(c.strip() for c in row):
-            continue
-        if len(row) != len(header):
-            raise InputError(f"row {reader.line_num}: {len(row)} values, the header has "
-                             f"{len(header)}", path)
-        row = [c.strip() for c in row]
+    for line, row in zip(table.lines, table.rows):
         name = row[pos["name"]]
         if not name:
-            raise InputError(f"row {reader.line_num}: empty station name", path)
-        numbers.append([_number(row[pos[k]], path, reader.line_num, name, field[k])
-                        for k in FIELDS[1:]])
+            raise InputError(f"row {line}: empty station name", path)
+        numbers.append([_number(table, row[pos[k]], line, name, field[k]) for k in FIELDS[1:]])
         names.append(name)
-        lines.append(reader.line_num)
+        lines.append(line)
         rows.append(row)
     if not rows:
         raise InputError("no stations (only a header)", path)
@@ -171,17 +151,18 @@ def read_stations(path: str | os.PathLike, columns: dict[str, str] | None = None
                  for n in dup]
         raise InputError(f"duplicate station name(s): {'; '.join(where)}", path)
     values = np.array(numbers, dtype=np.float64)
-    sigma, spos = _sigma(header, rows, lines, names, columns, path)
+    sigma, spos = _sigma(table, rows, lines, names, columns)
     extra = {h: np.array([r[i] for r in rows], dtype=object) for i, h in enumerate(header)
              if i not in pos.values() and i not in spos}
-    extra = {h: v.astype(np.float64) if all(np.isfinite([_float(x) for x in v])) else v
-             for h, v in extra.items()}
+    extra = {h: np.array([table.number(x) for x in v]) if all(
+        np.isfinite([table.number(x) for x in v])) else v for h, v in extra.items()}
     return Stations(path, names, values[:, :3], values[:, 3:], extra, sigma)
 
 
-def _sigma(header: list[str], rows: list[list[str]], lines: list[int], names: list[str],
-           columns: dict[str, str] | None, path: Path) -> tuple[np.ndarray | None, set[int]]:
+def _sigma(table: Table, rows: list[list[str]], lines: list[int], names: list[str],
+           columns: dict[str, str] | None) -> tuple[np.ndarray | None, set[int]]:
     """The optional sx, sy, sz columns (all three or none; finite numbers >= 0)."""
+    header, path = table.header, table.path
     field = {k: (columns or {}).get(k, k) for k in SIGMA}
     present = [k for k in SIGMA if field[k] in header]
     if not present:
@@ -194,7 +175,7 @@ def _sigma(header: list[str], rows: list[list[str]], lines: list[int], names: li
     out = np.empty((len(rows), 3))
     for i, (row, line, name) in enumerate(zip(rows, lines, names)):
         for k, (c, key) in enumerate(zip(pos, SIGMA)):
-            v = _number(row[c], path, line, name, field[key])
+            v = _number(table, row[c], line, name, field[key])
             if v < 0 or math.isinf(v):
                 raise InputError(f"row {line} (station {name!r}), column {field[key]}: "
                                  f"{row[c]!r} is not a standard deviation (>= 0)", path)

@@ -114,7 +114,7 @@ def execute(tasks: list[TileTask], on_done: OnDone, progress=None, log=print,
     todo = []
     tracker = TileProgress(len(tasks), workers or 1, progress)
     for task in tasks:
-        rec = stored_record(task)
+        rec = stored_record(task, log)
         if rec is None:
             todo.append(task)
         else:

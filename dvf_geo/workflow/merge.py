@@ -66,7 +66,7 @@ def coverage_resolution(records: dict[int, dict]) -> float | None:
 
 
 def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points: int,
-          progress=None) -> dict:
+          progress=None, log=None) -> dict:
     """Write the products from the stored tile results; return the run's counts.
 
     Parameters
@@ -104,7 +104,7 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
             cloud = ctx.subset(core)
             if res is None and len(cloud) > 1:
                 res = mean_resolution(cloud.xyz, 100_000)
-            data = load_result(task, cloud.xyz) \
+            data = load_result(task, cloud.xyz, log) \
                 if records[task.tile.index].get("status") == "done" else None
             data = data or _empty(len(cloud))
             dims = dvf_dimensions(data["displacement"], data["level"])

@@ -24,6 +24,7 @@ from ..resolution import mean_resolution, spatial_coverage
 from ..timing import Timer
 from .cluster import execute
 from .epochs import load_epochs, open_epochs
+from .memory import parse_size, plan_memory, tile_bytes
 from .merge import GPKG_COLUMNS, merge
 from .records import versions
 from .tasks import ImageFolders, fingerprint, plan
@@ -110,7 +111,8 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
         cfg: RunConfig | None = None, method: str = "dvf", overwrite: bool = False,
         progress=silent, log=print, source_images=None, source_cameras=None,
         target_images=None, target_cameras=None, workers: int | None = None,
-        scheduler: str | None = None, worker_memory: str = "auto", copc: bool = False) -> dict:
+        scheduler: str | None = None, worker_memory: str = "auto", copc: bool = False,
+        memory: str = "auto") -> dict:
     """Estimate the displacement field from ``source`` to ``target`` into ``out``.
 
     Parameters
@@ -139,6 +141,9 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
     copc
         Also write ``displacements.copc.laz``, a COPC copy of the field (streamed from
         ``displacements.laz``).
+    memory
+        Memory budget of the run, all processes together (e.g. ``"8GB"``; ``"auto"``: a
+        share of the machine's memory; see :mod:`.memory`).
 
     Returns
     -------
@@ -146,6 +151,8 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
         The content of ``run.json``.
     """
     cfg = cfg or RunConfig()
+    budget = parse_size(memory, "--memory")
+    worker_limit = parse_size(worker_memory, "--worker-memory")
     prepare_out_dir(out, PRODUCTS, overwrite, create=False)
     if method != "dvf":
         return _run_baseline(source, target, out, cfg, method, overwrite, progress)
@@ -167,7 +174,11 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
     with timer.stage("tiling"):
         images = ImageFolders(**{k: str(v) for k, v in folders.items()}) \
             if imagery is not None else None
-        tasks = plan(src, tgt, cfg, mode, images, work, fp)
+        tasks, context = plan(src, tgt, cfg, mode, images, work, fp)
+        pixels = max((c.width * c.height for s in (imagery.source, imagery.target)
+                      for c in s.model.cameras.values()), default=0) if imagery else 0
+        mem = plan_memory([tile_bytes(a, b, pixels) for a, b in context], budget,
+                          workers if scheduler is None else None, worker_limit, log)
     for epoch in (src, tgt):
         if len(tasks) > 1 and not epoch.copc:
             log(f"{epoch.path}: not COPC, so each of the {len(tasks)} tiles streams the whole "
@@ -185,7 +196,9 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
 
     t0 = time.perf_counter()
     execution = execute(tasks, done, lambda s, f: progress(s, 0.03 + 0.85 * f), log,
-                        workers, scheduler, worker_memory)
+                        mem.workers if scheduler is None else None, scheduler,
+                        mem.worker_limit or "auto")
+    execution["memory"] = mem.to_dict()
     timer.stages["tiles_wall"] = time.perf_counter() - t0
     if execution["failed"] == len(tasks):
         first = next(iter(records.values()))
@@ -197,7 +210,7 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
     progress("write", 0.9)
     with timer.stage("write"):
         counts = merge(tasks, records, out, GPKG_MAX_POINTS,
-                       lambda s, f: progress(s, 0.9 + 0.09 * f))
+                       lambda s, f: progress(s, 0.9 + 0.09 * f), log)
         if copc:
             from ..io.copc import prepare_copc
 

@@ -27,7 +27,7 @@ from ..engine.uncertainty import round_trip
 from ..io import PointCloud
 from ..io.stream import EpochFile
 from ..timing import Timer
-from .tiling import CountGrid, Tile, plan_from_counts
+from .tiling import CountGrid, Tile, context_points, plan_from_counts
 
 #: The per-point results of a tile.
 FIELDS = ("displacement", "level", "patch", "madd", "residual", "inliers", "image",
@@ -98,13 +98,18 @@ def fingerprint(source: EpochFile, target: EpochFile, cfg: RunConfig, mode: str,
 
 
 def plan(source: EpochFile, target: EpochFile, cfg: RunConfig, mode: str,
-         images: ImageFolders | None, work: Path, fp: str) -> list[TileTask]:
-    """The tile tasks of a run (one counting pass over each epoch)."""
+         images: ImageFolders | None, work: Path,
+         fp: str) -> tuple[list[TileTask], list[tuple[int, int]]]:
+    """The tile tasks of a run (one counting pass over each epoch) and an upper bound of
+    each one's context points (source, target)."""
     lo, hi = np.minimum(source.lo, target.lo), np.maximum(source.hi, target.hi)
     grid = CountGrid.covering(lo, hi)
     counts = [e.count_grid(grid) for e in (source, target)]
     tiles = plan_from_counts(grid, *counts, cfg.tiling.max_points_per_tile)
-    return [TileTask(t, source, target, cfg, mode, images, str(work), fp) for t in tiles]
+    context = list(zip(context_points(grid, counts[0], tiles, cfg.source_margin),
+                       context_points(grid, counts[1], tiles, cfg.margin)))
+    return [TileTask(t, source, target, cfg, mode, images, str(work), fp) for t in tiles], \
+        context
 
 
 # ------------------------------------------------------------------ one task
@@ -161,10 +166,23 @@ def run_task(task: TileTask, progress=None) -> dict:
         rec |= {"estimated": int((est.level[core] > 0).sum()), "resolution": est.resolution,
                 "stats": est.stats}
     rec["timings_s"] = timer.to_dict()
+    rec["fingerprint"], rec["tile"] = task.fingerprint, task.tile.index
     data["checksum"] = np.array(_checksum(src.xyz[core]))
+    data["record"] = np.array(json.dumps(rec, default=float))
+    data["digest"] = np.array(_digest(data))
     with atomic_path(task.result, suffix=".tmp.npz") as tmp:  # numpy keeps .npz as is
-        np.savez(tmp, record=json.dumps(rec, default=float), **data)
+        np.savez(tmp, **data)
     return rec
+
+
+def _digest(data: dict) -> str:
+    """A digest of a tile result's arrays (names, types, shapes and bytes)."""
+    h = hashlib.sha256()
+    for name in sorted(k for k in data if k != "digest"):
+        a = np.ascontiguousarray(data[name])
+        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes() if a.dtype != object else repr(a.tolist()).encode())
+    return h.hexdigest()
 
 
 def _backward_check(task: TileTask, src: PointCloud, tgt: PointCloud, core: np.ndarray,
@@ -181,33 +199,67 @@ def _backward_check(task: TileTask, src: PointCloud, tgt: PointCloud, core: np.n
                       2.0 * task.cfg.sampling.voxel_factor * est.resolution)
 
 
-def stored_record(task: TileTask) -> dict | None:
-    """The record of a tile finished by an earlier (interrupted) run, or None."""
+def stored_record(task: TileTask, log=None) -> dict | None:
+    """The record of a tile finished by an earlier (interrupted) run, or None.
+
+    A result file that is damaged (cut short, altered), of another run or of an older
+    version is never trusted: it is removed, with a warning to ``log``, and the tile is
+    computed again.
+    """
     if not task.result.exists():
         return None
     try:
-        with np.load(task.result) as data:
-            rec = json.loads(str(data["record"]))
-            if rec.get("status") == "done" and not set(FIELDS) <= set(data.files):
-                raise KeyError("a result of an older version")
-            return {**rec, "resumed": True}
-    except (OSError, ValueError, KeyError):      # unreadable: compute it again
-        task.result.unlink(missing_ok=True)
+        rec, _ = _verified(task)
+    except Exception as exc:  # noqa: BLE001 - whatever the damage, the tile is recomputed
+        _discard(task, exc, log)
         return None
+    return {**rec, "resumed": True}
+
+
+def _discard(task: TileTask, exc: Exception, log) -> None:
+    if log is not None:
+        log(f"{task.result}: stored tile result not usable ({type(exc).__name__}: "
+            f"{' '.join(str(exc).split())[:120]}); computing the tile again")
+    task.result.unlink(missing_ok=True)
+
+
+def _verified(task: TileTask) -> tuple[dict, dict]:
+    """A stored result's record and arrays after checking its digest, run and fields."""
+    with np.load(task.result, allow_pickle=False) as stored:
+        data = {k: stored[k] for k in stored.files}
+    if "digest" not in data or str(data["digest"]) != _digest(data):
+        raise ValueError("its digest does not match its content")
+    rec = json.loads(str(data["record"]))
+    if rec.get("fingerprint") != task.fingerprint:
+        raise ValueError("it belongs to another run")
+    if rec.get("tile") != task.tile.index:
+        raise ValueError(f"it is another tile's ({rec.get('tile')})")
+    if rec.get("status") == "done" and not set(FIELDS) <= set(data):
+        raise KeyError("a result of an older version")
+    return rec, data
 
 
 def _checksum(xyz: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(xyz).tobytes()).hexdigest()[:16]
 
 
-def load_result(task: TileTask, core_xyz: np.ndarray) -> dict[str, np.ndarray] | None:
-    """A finished tile's per-point results, checked against its core points (None: none)."""
+def load_result(task: TileTask, core_xyz: np.ndarray,
+                log=None) -> dict[str, np.ndarray] | None:
+    """A finished tile's per-point results, checked against its core points (None: none).
+
+    A result damaged since it was written is computed again (with a warning to ``log``).
+    """
     if not task.result.exists():
         return None
-    with np.load(task.result) as data:
-        if not set(FIELDS) <= set(data.files):
-            return None
-        if str(data["checksum"]) != _checksum(core_xyz):
-            raise RuntimeError(f"{task.result}: the stored result does not belong to the "
-                               "points of its tile (inputs changed during the run?)")
-        return {f: data[f] for f in (*FIELDS, "consistent") if f in data.files}
+    try:
+        rec, data = _verified(task)
+    except Exception as exc:  # noqa: BLE001
+        _discard(task, exc, log)
+        run_task(task)
+        rec, data = _verified(task)
+    if rec.get("status") != "done":
+        return None
+    if str(data["checksum"]) != _checksum(core_xyz):
+        raise RuntimeError(f"{task.result}: the stored result does not belong to the "
+                           "points of its tile (inputs changed during the run?)")
+    return {f: data[f] for f in (*FIELDS, "consistent") if f in data}

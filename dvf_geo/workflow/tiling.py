@@ -114,17 +114,12 @@ def plan_from_counts(grid: CountGrid, count_src: np.ndarray, count_tgt: np.ndarr
     max_points
         Largest number of points of either epoch in a tile core.
     """
-    cs = np.pad(count_src, ((1, 0), (1, 0))).cumsum(0).cumsum(1)   # summed-area tables
-    ct = np.pad(count_tgt, ((1, 0), (1, 0))).cumsum(0).cumsum(1)
-
-    def total(table, a0, a1, b0, b1):
-        return table[a1, b1] - table[a0, b1] - table[a1, b0] + table[a0, b0]
-
+    cs, ct = _summed(count_src), _summed(count_tgt)
     boxes = []
     stack = [(0, grid.shape[0], 0, grid.shape[1])]
     while stack:
         a0, a1, b0, b1 = stack.pop()
-        n = max(total(cs, a0, a1, b0, b1), total(ct, a0, a1, b0, b1))
+        n = max(_total(cs, a0, a1, b0, b1), _total(ct, a0, a1, b0, b1))
         size = ((a1 - a0) * grid.cell[0], (b1 - b0) * grid.cell[1])
         k = int(np.argmax(size))
         span = (a1 - a0, b1 - b0)[k]
@@ -146,3 +141,30 @@ def plan_from_counts(grid: CountGrid, count_src: np.ndarray, count_tgt: np.ndarr
               np.inf if b1 == grid.shape[1] else grid.edge(1, b1))
         tiles.append(Tile(i, grid.axes, lo, hi, (a1 == grid.shape[0], b1 == grid.shape[1])))
     return tiles
+
+
+def _summed(counts: np.ndarray) -> np.ndarray:
+    """The summed-area table of a count grid (one row and column of zeros in front)."""
+    return np.pad(counts, ((1, 0), (1, 0))).cumsum(0).cumsum(1)
+
+
+def _total(table: np.ndarray, a0: int, a1: int, b0: int, b1: int) -> int:
+    return int(table[a1, b1] - table[a0, b1] - table[a1, b0] + table[a0, b0])
+
+
+def context_points(grid: CountGrid, counts: np.ndarray, tiles: list[Tile],
+                   margin: float) -> list[int]:
+    """An upper bound of the points of each tile's context (core grown by ``margin``): the
+    points of every grid cell the context touches."""
+    table = _summed(counts)
+    out = []
+    for t in tiles:
+        span = []
+        for k in range(2):
+            lo = np.floor((t.lo[k] - margin - grid.lo[k]) / grid.cell[k]) \
+                if np.isfinite(t.lo[k]) else 0
+            hi = np.ceil((t.hi[k] + margin - grid.lo[k]) / grid.cell[k]) \
+                if np.isfinite(t.hi[k]) else grid.shape[k]
+            span += [int(np.clip(lo, 0, grid.shape[k])), int(np.clip(hi, 0, grid.shape[k]))]
+        out.append(_total(table, *span))
+    return out

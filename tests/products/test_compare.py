@@ -175,6 +175,16 @@ def test_column_mapping_and_other_delimiters(tmp_path):
         parse_columns(["name"])
 
 
+def test_stations_saved_by_a_german_spreadsheet(tmp_path):
+    dvf = _field(tmp_path / "r" / "displacements.laz", _grid(), [0.125, 0, 0])
+    st = tmp_path / "s.csv"
+    row = ";".join(f"{v:.4f}".replace(".", ",") for v in LV95)
+    st.write_bytes(("name;x;y;z;dx;dy;dz;Bemerkung\r\n\r\n\"P1\";" + row
+                    + ";0,125;0;0;Böschung\r\n").encode("cp1252"))
+    r = compare(dvf, st, tmp_path / "c")["rows"][0]
+    assert r["nn_dev_vec"] == 0.0 and r["Bemerkung"] == "Böschung"
+
+
 def test_stations_in_another_crs_are_reprojected(tmp_path):
     d = [0.25, -0.5, 0.125]
     dvf = _field(tmp_path / "r" / "displacements.laz", _grid(2.0, 11), d)

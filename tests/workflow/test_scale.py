@@ -163,3 +163,30 @@ def test_points_beyond_wrong_header_bounds_are_kept(tiny_scene, tmp_path):
     assert EpochFile.open(path).hi[0] == max_x - 5.0
     info = run(path, tiny_scene / "target.laz", tmp_path / "o", CFG)
     assert info["counts"]["source_points"] == len(src) and info["counts"]["tiles"] >= 3
+
+
+def test_damaged_tile_results_are_recomputed_not_trusted(sequential, copc_scene, tmp_path):
+    import shutil
+
+    out = tmp_path / "d"
+    shutil.copytree(sequential, out)
+    stored = sorted((out / ".tiles").glob("tile_*.npz"))
+    assert len(stored) >= 3
+    first = stored[0].read_bytes()
+    stored[0].write_bytes(first[: len(first) // 2])                          # cut short
+    raw = bytearray(stored[1].read_bytes())
+    raw[len(raw) // 2] ^= 0xFF                                               # one bit flip
+    stored[1].write_bytes(bytes(raw))
+    stored[2].write_bytes(first)                         # another tile's result in its place
+    for product in out.glob("displacements.*"):       # as if killed before the merge
+        product.unlink()
+    (out / "run.json").unlink()
+    logs = []
+    info = run(copc_scene / "source.copc.laz", copc_scene / "target.copc.laz", out, CFG,
+               log=logs.append)
+    damaged = [m for m in logs if "not usable" in m]
+    assert len(damaged) == 3 and all("computing the tile again" in m for m in damaged)
+    assert any("another tile" in m for m in damaged)
+    resumed = {t["index"] for t in info["tiles"] if t.get("resumed")}
+    assert len(resumed) == len(info["tiles"]) - 3
+    _same_output(sequential, out)

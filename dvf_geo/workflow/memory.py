@@ -1,0 +1,103 @@
+"""The run's memory budget: each tile's peak memory estimated before any work.
+
+A tile's peak resident memory grows with the points of its context (core grown by the
+margin, i.e. the maximum displacement) in both epochs, plus the images its matcher holds.
+The constants below were measured on this project's benchmark scenes (BENCHMARKS.md,
+"Speed"); the descriptor search works in bounded blocks, so the maximum displacement enters
+only through the context's size.
+
+The budget (``--memory``; default :data:`SHARE` of the machine's memory) bounds all
+processes together: a tile that needs more than the budget (or than ``--worker-memory``)
+stops the run before any work, with a one-line error; otherwise as many workers run as the
+budget holds. The budget changes how many tiles run at once, never the tiles or their
+results.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from ..errors import ConfigError, ResourceError
+
+#: Resident memory of a process before its first tile (interpreter, libraries), bytes.
+BASE_BYTES = 500 * 2**20
+#: Peak bytes per context point of either epoch (measured 0.8-1.3 kB; with a margin).
+POINT_BYTES = 1_700
+#: Peak bytes per pixel of the largest image (a matcher holds a few images at once).
+PIXEL_BYTES = 40
+#: Default budget: this share of the machine's memory.
+SHARE = 0.75
+
+_UNITS = {"": 1, "b": 1, "k": 10**3, "kb": 10**3, "m": 10**6, "mb": 10**6, "g": 10**9,
+          "gb": 10**9, "t": 10**12, "tb": 10**12, "kib": 2**10, "mib": 2**20, "gib": 2**30,
+          "tib": 2**40}
+
+
+def parse_size(text: str | int | None, option: str) -> int | None:
+    """Bytes of a size such as ``8GB``, ``512MiB`` or ``4e9``; None for ``auto``."""
+    if text is None or str(text).strip().lower() == "auto":
+        return None
+    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+(?:e[0-9]+)?)\s*([a-z]*)\s*", str(text).lower())
+    if m is None or m.group(2) not in _UNITS or float(m.group(1)) <= 0:
+        raise ConfigError(f"{option} {text!r} is not a size (e.g. 8GB, 512MiB or auto)")
+    return int(float(m.group(1)) * _UNITS[m.group(2)])
+
+
+def machine_bytes() -> int:
+    """The machine's physical memory (bytes)."""
+    import psutil
+
+    return int(psutil.virtual_memory().total)
+
+
+def gigabytes(n: float) -> str:
+    return f"{n / 1e9:.1f} GB"
+
+
+def tile_bytes(source_points: int, target_points: int, image_pixels: int = 0) -> int:
+    """Estimated peak resident memory of one process estimating a tile (bytes)."""
+    return BASE_BYTES + POINT_BYTES * (source_points + target_points) \
+        + PIXEL_BYTES * image_pixels
+
+
+@dataclass(frozen=True)
+class MemoryPlan:
+    """How the tiles fit the budget."""
+
+    budget: int              # bytes, all processes together
+    largest_tile: int        # bytes, the largest tile's estimate
+    workers: int | None      # local workers to start (None: in this process)
+    worker_limit: int | None  # bytes per local worker
+
+    def to_dict(self) -> dict:
+        return {"budget_bytes": self.budget, "largest_tile_bytes": self.largest_tile,
+                "workers": self.workers, "worker_limit_bytes": self.worker_limit}
+
+
+def plan_memory(needs: list[int], budget: int | None, workers: int | None,
+                worker_limit: int | None, log=print) -> MemoryPlan:
+    """Fit the tiles' estimates ``needs`` into the budget; raise before any work if not.
+
+    ``workers``: local Dask workers asked for (None: in this process); ``worker_limit``:
+    ``--worker-memory`` (None: the budget shared by the workers).
+    """
+    budget = budget if budget is not None else int(SHARE * machine_bytes())
+    largest = max(needs, default=0)
+    worst = needs.index(largest) if needs else 0
+    hint = ("lower --max-displacement or [tiling] max_points_per_tile, or raise --memory")
+    if largest > budget:
+        raise ResourceError(f"tile {worst} needs about {gigabytes(largest)} of memory, more "
+                            f"than the budget of {gigabytes(budget)}: {hint}")
+    if workers is None:
+        return MemoryPlan(budget, largest, None, None)
+    fit = max(1, budget // max(largest, 1))
+    n = min(workers, fit)
+    if n < workers:
+        log(f"memory: {n} worker(s) instead of {workers}: a tile needs about "
+            f"{gigabytes(largest)} of the {gigabytes(budget)} budget")
+    limit = min(worker_limit, budget // n) if worker_limit is not None else budget // n
+    if largest > limit:
+        raise ResourceError(f"tile {worst} needs about {gigabytes(largest)} of memory, more "
+                            f"than the worker limit of {gigabytes(limit)} (--worker-memory)")
+    return MemoryPlan(budget, largest, n, limit)
