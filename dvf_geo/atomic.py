@@ -8,7 +8,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
-from .errors import OutputExistsError
+from .errors import OutputError, OutputExistsError, output_fault
 
 
 @contextmanager
@@ -27,6 +27,19 @@ def atomic_path(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]
         tmp.unlink(missing_ok=True)
 
 
+@contextmanager
+def output_faults(out: str | os.PathLike) -> Iterator[None]:
+    """Turn an OS error that means the output cannot be written (a full or read-only file
+    system, the folder removed) into a one-line :class:`OutputError` naming ``out``."""
+    try:
+        yield
+    except OSError as exc:
+        fault = output_fault(exc, out)
+        if fault is None:
+            raise
+        raise fault from None
+
+
 def prepare_out_dir(out: str | os.PathLike, products: tuple[str, ...], overwrite: bool,
                     create: bool = True) -> Path:
     """Check (and create) an output folder; refuse to replace products without ``overwrite``.
@@ -41,10 +54,59 @@ def prepare_out_dir(out: str | os.PathLike, products: tuple[str, ...], overwrite
         raise OutputExistsError(f"output exists ({', '.join(existing)}; "
                                 "use --overwrite to replace it)", out)
     if create:
-        out.mkdir(parents=True, exist_ok=True)
-        for p in existing:
-            (out / p).unlink()
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            probe = out / f".dvfgeo-write-test-{os.getpid()}"
+            probe.write_bytes(b"")
+            probe.unlink()
+            for p in existing:
+                (out / p).unlink()
+        except OSError as exc:
+            raise OutputError(f"cannot write to the output folder ({exc.strerror or exc})",
+                              out) from None
     return out
+
+
+@contextmanager
+def run_lock(out: str | os.PathLike) -> Iterator[None]:
+    """Hold ``OUT/.dvfgeo.lock`` for the block: a second run into the same folder gets a
+    one-line :class:`OutputError`. The lock is the operating system's (``flock``), so a
+    killed run leaves none behind."""
+    import fcntl
+
+    path = Path(out) / ".dvfgeo.lock"
+    try:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        fh = open(path, "a+")
+    except OSError as exc:
+        raise OutputError(f"cannot write to the output folder ({exc.strerror or exc})",
+                          out) from None
+    try:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            owner = fh.read().strip() or "unknown"
+            raise OutputError(f"another dvfgeo run (pid {owner}) is writing to this folder",
+                              out) from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(str(os.getpid()))
+        fh.flush()
+        yield
+    finally:
+        fh.close()
+
+
+def check_free_space(out: str | os.PathLike, needed: int) -> None:
+    """Raise :class:`OutputError` where the folder's file system has less than ``needed``
+    bytes free."""
+    import shutil
+
+    free = shutil.disk_usage(out).free
+    if free < needed:
+        raise OutputError(f"{free / 1e9:.2f} GB free, the products and tile results need "
+                          f"about {needed / 1e9:.2f} GB", out)
 
 
 def write_json(path: str | os.PathLike, data: dict) -> Path:

@@ -46,5 +46,25 @@ class ResourceError(DvfGeoError):
     """The run cannot be done within a limit of the machine (memory, disk)."""
 
 
+class OutputError(DvfGeoError):
+    """The output folder cannot be written (read-only, full, removed during the run)."""
+
+
+#: errno values that mean the output cannot be written, whatever is tried next.
+OUTPUT_ERRNOS = frozenset({13, 28, 30, 122})     # EACCES, ENOSPC, EROFS, EDQUOT
+
+
+def output_fault(exc: BaseException, out: str | PathLike) -> OutputError | None:
+    """The :class:`OutputError` an OS error writing under ``out`` means (None: another
+    fault): a full or read-only file system, no permission, or the folder gone."""
+    if not isinstance(exc, OSError):
+        return None
+    gone = isinstance(exc, FileNotFoundError) and str(exc.filename or "").startswith(str(out))
+    if exc.errno in OUTPUT_ERRNOS or gone:
+        what = "the output folder was removed" if gone else exc.strerror or str(exc)
+        return OutputError(f"cannot write the outputs ({what})", out)
+    return None
+
+
 class OutputExistsError(DvfGeoError):
     """An output exists and ``--overwrite`` was not given."""

@@ -13,6 +13,7 @@ from typing import Callable
 
 import numpy as np
 
+from ..errors import output_fault
 from .tasks import TileTask, run_task, stored_record
 
 OnDone = Callable[[TileTask, dict], None]
@@ -77,6 +78,13 @@ def _seconds(rec: dict) -> float | None:
     return rec.get("timings_s", {}).get("total")
 
 
+def _stop_on_output_fault(exc: BaseException, task: TileTask) -> None:
+    """A tile that cannot write its result stops the run: the next ones could not either."""
+    fault = output_fault(exc, os.path.dirname(task.work))
+    if fault is not None:
+        raise fault from None
+
+
 def _failed(exc: BaseException) -> dict:
     text = " ".join(str(exc).split()) or type(exc).__name__
     return {"status": "failed", "error": f"{type(exc).__name__}: {text[:300]}"}
@@ -130,6 +138,7 @@ def execute(tasks: list[TileTask], on_done: OnDone, progress=None, log=print,
             except Exception as exc:  # recorded; the other tiles go on
                 if os.environ.get("DVFGEO_DEBUG"):
                     raise
+                _stop_on_output_fault(exc, task)
                 rec = _failed(exc)
             on_done(task, rec)
             tracker.finished(rec, _seconds(rec))
@@ -162,6 +171,7 @@ def _dask(todo: list[TileTask], on_done: OnDone, tracker: TileProgress, log,
             try:
                 rec = fut.result()
             except Exception as exc:  # after Dask's retries: recorded, the run goes on
+                _stop_on_output_fault(exc, task)
                 rec = _failed(exc)
             on_done(task, rec)
             tracker.finished(rec, _seconds(rec))

@@ -6,11 +6,12 @@ import dataclasses
 import os
 import shutil
 import time
+from pathlib import Path
 
 import numpy as np
 
 from .. import __version__
-from ..atomic import prepare_out_dir, write_json
+from ..atomic import check_free_space, output_faults, prepare_out_dir, run_lock, write_json
 from ..baselines import c2c_displacements, m3c2, piecewise_icp_displacements
 from ..config import RunConfig
 from ..dimensions import (FREE_VARIANCE, UNCERTAINTY_DESCRIPTIONS, packed_covariance,
@@ -30,6 +31,9 @@ from .records import versions
 from .tasks import ImageFolders, fingerprint, plan
 
 PRODUCTS = ("displacements.laz", "displacements.gpkg", "run.json", "displacements.copc.laz")
+#: Disk space per source point of the tile results and products (measured: 145 B of tile
+#: results, 83 B of LAZ and 144 B of GeoPackage on the medium scene) and of a COPC copy.
+PRODUCT_BYTES, COPC_BYTES = 400, 100
 #: Most points in displacements.gpkg's point layer (more are thinned on a voxel grid).
 GPKG_MAX_POINTS = 200_000
 METHODS = ("dvf", "c2c", "m3c2", "piecewise-icp")
@@ -164,77 +168,81 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
                                             target_cameras)))
         samples = {"source": lambda: src.sample(20_000), "target": lambda: tgt.sample(20_000)}
         imagery, mode, image_record = _imagery(folders, cfg, samples, log)
-    out = prepare_out_dir(out, PRODUCTS, overwrite)
-    work = out / ".tiles"
-    if overwrite:
-        shutil.rmtree(work, ignore_errors=True)
-    work.mkdir(parents=True, exist_ok=True)
-    fp = fingerprint(src, tgt, cfg, mode, imagery)
-    progress("tiling", 0.01)
-    with timer.stage("tiling"):
-        images = ImageFolders(**{k: str(v) for k, v in folders.items()}) \
-            if imagery is not None else None
-        tasks, context = plan(src, tgt, cfg, mode, images, work, fp)
-        pixels = max((c.width * c.height for s in (imagery.source, imagery.target)
-                      for c in s.model.cameras.values()), default=0) if imagery else 0
-        mem = plan_memory([tile_bytes(a, b, pixels) for a, b in context], budget,
-                          workers if scheduler is None else None, worker_limit, log)
-    for epoch in (src, tgt):
-        if len(tasks) > 1 and not epoch.copc:
-            log(f"{epoch.path}: not COPC, so each of the {len(tasks)} tiles streams the whole "
-                "file; convert it once with dvfgeo prepare for bounded reads")
-    records: dict[int, dict] = {}
-    manifest = {"fingerprint": fp, "tiles": records}
+    with run_lock(out):           # one run at a time per output folder
+        out = prepare_out_dir(out, PRODUCTS, overwrite)
+        work = out / ".tiles"
+        if overwrite:
+            shutil.rmtree(work, ignore_errors=True)
+        work.mkdir(parents=True, exist_ok=True)
+        fp = fingerprint(src, tgt, cfg, mode, imagery)
+        progress("tiling", 0.01)
+        with timer.stage("tiling"):
+            images = ImageFolders(**{k: str(v) for k, v in folders.items()}) \
+                if imagery is not None else None
+            tasks, context = plan(src, tgt, cfg, mode, images, work, fp)
+            pixels = max((c.width * c.height for s in (imagery.source, imagery.target)
+                          for c in s.model.cameras.values()), default=0) if imagery else 0
+            mem = plan_memory([tile_bytes(a, b, pixels) for a, b in context], budget,
+                              workers if scheduler is None else None, worker_limit, log)
+            check_free_space(out, src.count * (PRODUCT_BYTES + COPC_BYTES * copc) + 2**24)
+        for epoch in (src, tgt):
+            if len(tasks) > 1 and not epoch.copc:
+                log(f"{epoch.path}: not COPC, so each of the {len(tasks)} tiles streams the whole "
+                    "file; convert it once with dvfgeo prepare for bounded reads")
+        records: dict[int, dict] = {}
+        manifest = {"fingerprint": fp, "tiles": records}
 
-    def done(task, rec):
-        records[task.tile.index] = rec
-        if rec.get("status") == "skipped":
-            log(f"tile {task.tile.index}: skipped ({rec['reason']})")
-        elif rec.get("status") == "failed":
-            log(f"tile {task.tile.index}: failed, its points get no estimate ({rec['error']})")
-        write_json(work / "manifest.json", manifest)
+        def done(task, rec):
+            records[task.tile.index] = rec
+            if rec.get("status") == "skipped":
+                log(f"tile {task.tile.index}: skipped ({rec['reason']})")
+            elif rec.get("status") == "failed":
+                log(f"tile {task.tile.index}: failed, its points get no estimate ({rec['error']})")
+            write_json(work / "manifest.json", manifest)
 
-    t0 = time.perf_counter()
-    execution = execute(tasks, done, lambda s, f: progress(s, 0.03 + 0.85 * f), log,
-                        mem.workers if scheduler is None else None, scheduler,
-                        mem.worker_limit or "auto")
-    execution["memory"] = mem.to_dict()
-    timer.stages["tiles_wall"] = time.perf_counter() - t0
-    if execution["failed"] == len(tasks):
-        first = next(iter(records.values()))
-        raise InputError(f"every tile failed; the first: {first.get('error')}", source)
-    for rec in records.values():              # time per stage, summed over tiles
-        for k, v in rec.get("timings_s", {}).items():
-            if k not in ("total", "read"):
-                timer.stages[k] = timer.stages.get(k, 0.0) + v
-    progress("write", 0.9)
-    with timer.stage("write"):
-        counts = merge(tasks, records, out, GPKG_MAX_POINTS,
-                       lambda s, f: progress(s, 0.9 + 0.09 * f), log)
-        if copc:
-            from ..io.copc import prepare_copc
+        t0 = time.perf_counter()
+        with output_faults(out):                  # a full disk, a read-only or removed folder
+            execution = execute(tasks, done, lambda s, f: progress(s, 0.03 + 0.85 * f), log,
+                                mem.workers if scheduler is None else None, scheduler,
+                                mem.worker_limit or "auto")
+        execution["memory"] = mem.to_dict()
+        timer.stages["tiles_wall"] = time.perf_counter() - t0
+        if execution["failed"] == len(tasks):
+            first = next(iter(records.values()))
+            raise InputError(f"every tile failed; the first: {first.get('error')}", source)
+        for rec in records.values():              # time per stage, summed over tiles
+            for k, v in rec.get("timings_s", {}).items():
+                if k not in ("total", "read"):
+                    timer.stages[k] = timer.stages.get(k, 0.0) + v
+        progress("write", 0.9)
+        with timer.stage("write"), output_faults(out):
+            counts = merge(tasks, records, out, GPKG_MAX_POINTS,
+                           lambda s, f: progress(s, 0.9 + 0.09 * f), log)
+            if copc:
+                from ..io.copc import prepare_copc
 
-            progress("write COPC copy", 0.99)
-            prepare_copc(out / "displacements.laz", out / "displacements.copc.laz", True)
-    tiles = [{**t.tile.to_dict(), **records[t.tile.index]} for t in tasks]
-    gpkg = counts.pop("gpkg")
-    info = {
-        **_header(source, target, cfg, method, mode, image_record, timer),
-        "execution": execution,
-        "counts": {"source_points": counts["source_points"], "target_points": tgt.count,
-                   "estimated_points": counts["estimated_points"],
-                   "normal_points": counts["normal_points"],
-                   "per_level": counts["per_level"],
-                   "tiles": len(tasks), "tiles_failed": execution["failed"]},
-        "mean_resolution_m": counts["mean_resolution_m"],
-        "coverage": counts["coverage"],
-        "normal_coverage": counts["normal_coverage"],
-        "tiles": tiles,
-        "gpkg": _gpkg_record(gpkg),
-    }
-    write_json(out / "run.json", info)
-    progress("done", 1.0)
-    return info
+                progress("write COPC copy", 0.99)
+                prepare_copc(out / "displacements.laz", out / "displacements.copc.laz", True)
+        tiles = [{**t.tile.to_dict(), **records[t.tile.index]} for t in tasks]
+        gpkg = counts.pop("gpkg")
+        info = {
+            **_header(source, target, cfg, method, mode, image_record, timer),
+            "execution": execution,
+            "counts": {"source_points": counts["source_points"], "target_points": tgt.count,
+                       "estimated_points": counts["estimated_points"],
+                       "normal_points": counts["normal_points"],
+                       "per_level": counts["per_level"],
+                       "tiles": len(tasks), "tiles_failed": execution["failed"]},
+            "mean_resolution_m": counts["mean_resolution_m"],
+            "coverage": counts["coverage"],
+            "normal_coverage": counts["normal_coverage"],
+            "tiles": tiles,
+            "gpkg": _gpkg_record(gpkg),
+        }
+        with output_faults(out):
+            write_json(out / "run.json", info)
+        progress("done", 1.0)
+        return info
 
 
 def _header(source, target, cfg: RunConfig, method: str, mode: str | None, images: dict,
@@ -257,7 +265,14 @@ def _run_baseline(source, target, out, cfg: RunConfig, method: str, overwrite: b
     progress("read", 0.0)
     with timer.stage("read"):
         src, tgt = load_epochs(source, target, cfg.max_displacement)
-    out = prepare_out_dir(out, PRODUCTS, overwrite)
+    with run_lock(out):
+        return _write_baseline(source, target, prepare_out_dir(out, PRODUCTS, overwrite), cfg,
+                               method, progress, src, tgt, timer)
+
+
+def _write_baseline(source, target, out: Path, cfg: RunConfig, method: str, progress, src,
+                    tgt, timer: Timer) -> dict:
+    """Run a baseline on the loaded epochs and write its products into ``out``."""
     progress(method, 0.2)
     with timer.stage(method):
         d, unc = _baseline(method, src.xyz, tgt.xyz, cfg)
