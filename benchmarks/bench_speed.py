@@ -68,10 +68,9 @@ def main() -> None:
     args = ap.parse_args()
     root = Path(args.out)
     root.mkdir(exist_ok=True)
-    rows = []
+    rows, m3c2_wall = [], {}
     for name in args.scenes:
         where = scene(root, name)
-        m3c2_wall = {}
         for label, method, toml, images in variants(where, args.max_displacements,
                                                     args.exact_at):
             out = root / f"{name}-{label.replace(' ', '_').replace(',', '')}"
@@ -79,7 +78,7 @@ def main() -> None:
             o = evaluate(out / "displacements.laz", where)["overall"]
             d = label.rsplit(", ", 1)[1]
             if method == "m3c2":
-                m3c2_wall[d] = wall
+                m3c2_wall[name, d] = wall
             stages = ", ".join(f"{k} {timings[k]:.1f}" for k in STAGES if k in timings)
             rows.append([name, label, wall, rss, o, stages, d])
             print(f"| {name} | {label} | {wall:.1f} | {rss:.0f} | "
@@ -88,7 +87,7 @@ def main() -> None:
           "calibration | seconds per stage |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name, label, wall, rss, o, stages, d in rows:
-        ratio = wall / m3c2_wall[d] if d in m3c2_wall else float("nan")
+        ratio = wall / m3c2_wall.get((name, d), float("nan"))
         cal = "-" if o.get("calibration") is None else f"{o['calibration']:.3f}"
         print(f"| {name} | {label} | {wall:.1f} | {ratio:.2f} | {rss:.0f} | "
               f"{o['accurate_coverage']:.3f} | {o['normal_accurate']:.3f} | {cal} | {stages} |")

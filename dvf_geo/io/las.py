@@ -30,6 +30,18 @@ def _crs_of(header: laspy.LasHeader, path: Path) -> CRS | None:
 
 def _to_cloud(points: laspy.ScaleAwarePointRecord, header: laspy.LasHeader,
               crs: CRS | None, path: Path) -> PointCloud:
+    """The points as a :class:`PointCloud`; a corrupt dimension record is a one-line
+    :class:`PointCloudError` (laspy raises what its parser meets)."""
+    try:
+        return _convert(points, header, crs, path)
+    except PointCloudError:
+        raise
+    except Exception as exc:  # noqa: BLE001
+        raise PointCloudError(f"unreadable point dimensions ({_short(exc)})", path) from None
+
+
+def _convert(points: laspy.ScaleAwarePointRecord, header: laspy.LasHeader,
+             crs: CRS | None, path: Path) -> PointCloud:
     fmt = header.point_format
     names = list(fmt.dimension_names)
     xyz = np.column_stack([np.asarray(points.x, dtype=np.float64),
@@ -55,6 +67,37 @@ def _to_cloud(points: laspy.ScaleAwarePointRecord, header: laspy.LasHeader,
         point_format=fmt.id, path=path)
 
 
+#: Bytes of a VLR's and an EVLR's own header.
+_VLR_HEADER, _EVLR_HEADER = 54, 60
+
+
+def check_header(path: Path) -> None:
+    """Refuse a file whose LAS header cannot be right before a reader trusts it: no
+    ``LASF`` signature, a point data offset beyond the file, or more (E)VLRs than fit (a
+    reader would loop over billions of them)."""
+    import struct
+
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        head = fh.read(375)
+    if len(head) < 227:
+        raise PointCloudError(f"too short for a LAS header ({len(head)} bytes)", path)
+    if head[:4] != b"LASF":
+        raise PointCloudError("not a LAS/LAZ file (no LASF signature)", path)
+    header_size, offset, n_vlrs = struct.unpack_from("<HII", head, 94)
+    if offset > size or header_size > offset:
+        raise PointCloudError(f"the header puts the point data at byte {offset}, the file "
+                              f"has {size}", path)
+    if n_vlrs * _VLR_HEADER > offset - header_size:
+        raise PointCloudError(f"the header announces {n_vlrs} VLRs, more than fit before "
+                              "the point data", path)
+    if head[25] >= 4 and len(head) >= 247:
+        start, n_evlrs = struct.unpack_from("<QI", head, 235)
+        if n_evlrs and (start > size or n_evlrs * _EVLR_HEADER > size - start):
+            raise PointCloudError(f"the header announces {n_evlrs} EVLRs, more than fit in "
+                                  "the file", path)
+
+
 def read_las(path: Path, bounds: tuple[np.ndarray, np.ndarray] | None = None) -> PointCloud:
     """Read a LAS, LAZ or COPC file.
 
@@ -70,6 +113,7 @@ def read_las(path: Path, bounds: tuple[np.ndarray, np.ndarray] | None = None) ->
     -------
     PointCloud
     """
+    check_header(path)
     try:
         with laspy.open(path) as reader:
             header = reader.header

@@ -18,7 +18,7 @@ from pyproj import CRS
 
 from ..errors import PointCloudError
 from .cloud import PointCloud
-from .las import _crs_of, _is_copc, _short, read_las
+from .las import _crs_of, _is_copc, _short, check_header, read_las
 
 _CHUNK = 2_000_000
 
@@ -70,6 +70,7 @@ class EpochFile:
             cloud = read_points(path)
             lo, hi = cloud.bounds()
             return cls(path, len(cloud), lo, hi, cloud.crs, False)
+        check_header(path)
         try:
             with laspy.open(path) as reader:
                 h = reader.header
