@@ -40,11 +40,41 @@ def output_faults(out: str | os.PathLike) -> Iterator[None]:
         raise fault from None
 
 
+@contextmanager
+def staged_products(out: str | os.PathLike, products: tuple[str, ...]) -> Iterator[Path]:
+    """Yield a staging folder inside ``out`` to write the products into. When the block
+    succeeds they replace the previous products together (``run.json``, the mark of a
+    finished run, last; previous products this run did not write are removed); when it
+    fails, the previous products are left as they were."""
+    import shutil
+
+    out = Path(out)
+    for old in out.glob(".staging-*"):     # a killed run's (callers hold the run lock)
+        shutil.rmtree(old, ignore_errors=True)
+    stage = out / f".staging-{os.getpid()}"
+    stage.mkdir()
+    try:
+        yield stage
+        made = [p for p in products if (stage / p).exists()]
+        (out / "run.json").unlink(missing_ok=True)
+        for p in products:
+            if p in made and p != "run.json":
+                os.replace(stage / p, out / p)
+            elif p not in made:
+                (out / p).unlink(missing_ok=True)
+        if "run.json" in made:
+            os.replace(stage / "run.json", out / "run.json")
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+
+
 def prepare_out_dir(out: str | os.PathLike, products: tuple[str, ...], overwrite: bool,
-                    create: bool = True) -> Path:
+                    create: bool = True, keep: bool = False) -> Path:
     """Check (and create) an output folder; refuse to replace products without ``overwrite``.
 
     With ``create=False`` only the check is made, so bad inputs found later leave nothing.
+    Existing products are removed (``overwrite``) unless ``keep``: products written through
+    :func:`staged_products` replace them only once they are complete.
     """
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -59,7 +89,7 @@ def prepare_out_dir(out: str | os.PathLike, products: tuple[str, ...], overwrite
             probe = out / f".dvfgeo-write-test-{os.getpid()}"
             probe.write_bytes(b"")
             probe.unlink()
-            for p in existing:
+            for p in existing if not keep else ():
                 (out / p).unlink()
         except OSError as exc:
             raise OutputError(f"cannot write to the output folder ({exc.strerror or exc})",

@@ -231,6 +231,8 @@ def fill_motions(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarray, t: np.n
     vi = np.repeat(fv, kk)[ok]
     cj = ev[j.ravel()[ok]]
     near = d.ravel()[ok]
+    if len(vi) == 0:                 # no estimated voxel within the radius of any free one
+        return take
     # each distinct motion once per voxel, from its nearest voxel with that motion
     order = np.lexsort((near, motion_key[cj], vi))
     vi, cj, near = vi[order], cj[order], near[order]

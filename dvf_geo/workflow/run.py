@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..atomic import check_free_space, output_faults, prepare_out_dir, run_lock, write_json
+from ..atomic import (check_free_space, output_faults, prepare_out_dir, run_lock,
+                      staged_products, write_json)
 from ..baselines import c2c_displacements, m3c2, piecewise_icp_displacements
 from ..config import RunConfig
 from ..dimensions import (FREE_VARIANCE, UNCERTAINTY_DESCRIPTIONS, packed_covariance,
@@ -169,7 +170,7 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
         samples = {"source": lambda: src.sample(20_000), "target": lambda: tgt.sample(20_000)}
         imagery, mode, image_record = _imagery(folders, cfg, samples, log)
     with run_lock(out):           # one run at a time per output folder
-        out = prepare_out_dir(out, PRODUCTS, overwrite)
+        out = prepare_out_dir(out, PRODUCTS, overwrite, keep=True)
         work = out / ".tiles"
         if overwrite:
             shutil.rmtree(work, ignore_errors=True)
@@ -215,32 +216,33 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
                 if k not in ("total", "read"):
                     timer.stages[k] = timer.stages.get(k, 0.0) + v
         progress("write", 0.9)
-        with timer.stage("write"), output_faults(out):
-            counts = merge(tasks, records, out, GPKG_MAX_POINTS,
-                           lambda s, f: progress(s, 0.9 + 0.09 * f), log)
-            if copc:
-                from ..io.copc import prepare_copc
+        with output_faults(out), staged_products(out, PRODUCTS) as stage:
+            with timer.stage("write"):
+                counts = merge(tasks, records, stage, GPKG_MAX_POINTS,
+                               lambda s, f: progress(s, 0.9 + 0.09 * f), log)
+                if copc:
+                    from ..io.copc import prepare_copc
 
-                progress("write COPC copy", 0.99)
-                prepare_copc(out / "displacements.laz", out / "displacements.copc.laz", True)
-        tiles = [{**t.tile.to_dict(), **records[t.tile.index]} for t in tasks]
-        gpkg = counts.pop("gpkg")
-        info = {
-            **_header(source, target, cfg, method, mode, image_record, timer),
-            "execution": execution,
-            "counts": {"source_points": counts["source_points"], "target_points": tgt.count,
-                       "estimated_points": counts["estimated_points"],
-                       "normal_points": counts["normal_points"],
-                       "per_level": counts["per_level"],
-                       "tiles": len(tasks), "tiles_failed": execution["failed"]},
-            "mean_resolution_m": counts["mean_resolution_m"],
-            "coverage": counts["coverage"],
-            "normal_coverage": counts["normal_coverage"],
-            "tiles": tiles,
-            "gpkg": _gpkg_record(gpkg),
-        }
-        with output_faults(out):
-            write_json(out / "run.json", info)
+                    progress("write COPC copy", 0.99)
+                    prepare_copc(stage / "displacements.laz", stage / "displacements.copc.laz",
+                                 True)
+            tiles = [{**t.tile.to_dict(), **records[t.tile.index]} for t in tasks]
+            gpkg = counts.pop("gpkg")
+            info = {
+                **_header(source, target, cfg, method, mode, image_record, timer),
+                "execution": execution,
+                "counts": {"source_points": counts["source_points"], "target_points": tgt.count,
+                           "estimated_points": counts["estimated_points"],
+                           "normal_points": counts["normal_points"],
+                           "per_level": counts["per_level"],
+                           "tiles": len(tasks), "tiles_failed": execution["failed"]},
+                "mean_resolution_m": counts["mean_resolution_m"],
+                "coverage": counts["coverage"],
+                "normal_coverage": counts["normal_coverage"],
+                "tiles": tiles,
+                "gpkg": _gpkg_record(gpkg),
+            }
+            write_json(stage / "run.json", info)
         progress("done", 1.0)
         return info
 
@@ -266,8 +268,10 @@ def _run_baseline(source, target, out, cfg: RunConfig, method: str, overwrite: b
     with timer.stage("read"):
         src, tgt = load_epochs(source, target, cfg.max_displacement)
     with run_lock(out):
-        return _write_baseline(source, target, prepare_out_dir(out, PRODUCTS, overwrite), cfg,
-                               method, progress, src, tgt, timer)
+        out = prepare_out_dir(out, PRODUCTS, overwrite, keep=True)
+        with output_faults(out), staged_products(out, PRODUCTS) as stage:
+            return _write_baseline(source, target, stage, cfg, method, progress, src, tgt,
+                                   timer)
 
 
 def _write_baseline(source, target, out: Path, cfg: RunConfig, method: str, progress, src,

@@ -296,6 +296,9 @@ def test_fill_motions_reaches_motions_beyond_the_nearest_voxels():
     take = fill_motions(src, nbr, *args[:5], *args[5:], 0.5, 2.0, np.random.default_rng(0))
     middle = np.flatnonzero((x > 3.6) & (x < 6.4))
     np.testing.assert_array_equal(take[middle], middle)
+    # no free voxel has an estimated one within the radius at all
+    take = fill_motions(src, nbr, *args[:5], *args[5:], 1e-6, 2.0, np.random.default_rng(0))
+    np.testing.assert_array_equal(take, np.arange(len(src)))
 
 
 def test_example_configuration_is_the_defaults():

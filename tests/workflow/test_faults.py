@@ -85,3 +85,23 @@ def test_a_second_run_into_the_same_folder_is_refused(tiny_scene, tmp_path):
     assert second.returncode != 0
     assert "another dvfgeo run" in second.stderr and len(second.stderr.splitlines()) == 1
     assert (out / "run.json").exists()          # the first run's products are whole
+
+
+def test_a_failed_overwrite_leaves_the_previous_products(tiny_scene, tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    _run(tiny_scene, out, method="c2c")
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr("dvf_geo.workflow.run.merge", full)
+    with pytest.raises(OutputError, match="No space left on device"):
+        _run(tiny_scene, out, overwrite=True)
+    after = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    assert before.keys() <= after.keys()
+    assert all(after[k] == v for k, v in before.items() if k != ".dvfgeo.lock")
+    assert not list(out.glob(".staging-*"))
+    monkeypatch.undo()
+    info = _run(tiny_scene, out, overwrite=True)           # and a good overwrite replaces them
+    assert info["method"] == "dvf" and (out / "run.json").read_bytes() != before["run.json"]
