@@ -96,10 +96,11 @@ def main() -> None:
         out = root / f"killed-{k:02d}"
         shutil.rmtree(out, ignore_errors=True)
         cmd = command(scene, out, args.workers, config)
-        delay = float(rng.uniform(0.0, wall))
+        delay = float(rng.uniform(0.0, 0.95 * wall))
         what = kill_after(cmd, delay, args.workers > 1 and k % 2 == 1)
         stored = len(list((out / ".tiles").glob("tile_*.npz")))
-        rc = subprocess.run(cmd, stdout=subprocess.DEVNULL).returncode
+        rc = 0 if (out / "run.json").exists() else \
+            subprocess.run(cmd, stdout=subprocess.DEVNULL).returncode
         ok = rc == 0 and identical(ref, out)
         same += ok
         print(f"kill {k + 1}: {what} after {delay:.1f} s of {wall:.1f} s, {stored} tile(s) "
