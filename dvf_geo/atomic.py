@@ -55,15 +55,12 @@ def staged_products(out: str | os.PathLike, products: tuple[str, ...]) -> Iterat
     stage.mkdir()
     try:
         yield stage
-        made = [p for p in products if (stage / p).exists()]
         (out / "run.json").unlink(missing_ok=True)
-        for p in products:
-            if p in made and p != "run.json":
+        for p in sorted(products, key=lambda p: p == "run.json"):      # run.json last
+            if (stage / p).exists():
                 os.replace(stage / p, out / p)
-            elif p not in made:
+            else:
                 (out / p).unlink(missing_ok=True)
-        if "run.json" in made:
-            os.replace(stage / "run.json", out / "run.json")
     finally:
         shutil.rmtree(stage, ignore_errors=True)
 
@@ -89,12 +86,16 @@ def prepare_out_dir(out: str | os.PathLike, products: tuple[str, ...], overwrite
             probe = out / f".dvfgeo-write-test-{os.getpid()}"
             probe.write_bytes(b"")
             probe.unlink()
-            for p in existing if not keep else ():
-                (out / p).unlink()
+            if not keep:
+                for p in existing:
+                    (out / p).unlink()
         except OSError as exc:
-            raise OutputError(f"cannot write to the output folder ({exc.strerror or exc})",
-                              out) from None
+            raise _unwritable(out, exc) from None
     return out
+
+
+def _unwritable(out: str | os.PathLike, exc: OSError) -> OutputError:
+    return OutputError(f"cannot write to the output folder ({exc.strerror or exc})", out)
 
 
 @contextmanager
@@ -109,8 +110,7 @@ def run_lock(out: str | os.PathLike) -> Iterator[None]:
         Path(out).mkdir(parents=True, exist_ok=True)
         fh = open(path, "a+")
     except OSError as exc:
-        raise OutputError(f"cannot write to the output folder ({exc.strerror or exc})",
-                          out) from None
+        raise _unwritable(out, exc) from None
     try:
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 from os import PathLike
 
 
@@ -51,7 +52,7 @@ class OutputError(DvfGeoError):
 
 
 #: errno values that mean the output cannot be written, whatever is tried next.
-OUTPUT_ERRNOS = frozenset({13, 28, 30, 122})     # EACCES, ENOSPC, EROFS, EDQUOT
+OUTPUT_ERRNOS = frozenset({errno.EACCES, errno.ENOSPC, errno.EROFS, errno.EDQUOT})
 
 
 def output_fault(exc: BaseException, out: str | PathLike) -> OutputError | None:

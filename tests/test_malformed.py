@@ -42,6 +42,13 @@ def _must_work_or_say_why(parse, path: Path):
         assert exc.path is None or str(exc.path).startswith(str(folder)), text
 
 
+def _check_file(factory, name: str, content: str | bytes, parse) -> None:
+    """Write ``content`` to a fresh file ``name`` and check ``parse`` of it."""
+    path = factory.mktemp("fuzz") / name
+    path.write_bytes(content.encode() if isinstance(content, str) else content)
+    _must_work_or_say_why(parse, path)
+
+
 # ------------------------------------------------------------------ LAS / LAZ
 
 EXTRA_TYPES = ("u1", "i1", "u2", "i2", "u4", "i4", "u8", "i8", "f4", "f8")
@@ -172,9 +179,7 @@ def station_files(draw):
 @FUZZ
 @given(data=station_files())
 def test_station_csvs(data, tmp_path_factory):
-    path = tmp_path_factory.mktemp("st") / "stations.csv"
-    path.write_bytes(data)
-    _must_work_or_say_why(read_stations, path)
+    _check_file(tmp_path_factory, "stations.csv", data, read_stations)
 
 
 CONFIG = (ROOT / "examples" / "config-defaults.toml").read_text().splitlines()
@@ -188,9 +193,7 @@ def toml_files(draw):
 @FUZZ
 @given(text=toml_files())
 def test_toml_configurations(text, tmp_path_factory):
-    path = tmp_path_factory.mktemp("cfg") / "run.toml"
-    path.write_text(text)
-    _must_work_or_say_why(load_config, path)
+    _check_file(tmp_path_factory, "run.toml", text, load_config)
 
 
 PIPELINES = sorted((ROOT / "pdal_pipelines").glob("*.json"))
@@ -206,9 +209,7 @@ def pipeline_files(draw):
 @FUZZ
 @given(text=pipeline_files())
 def test_pdal_pipeline_json(text, tmp_path_factory):
-    path = tmp_path_factory.mktemp("pdal") / "pipeline.json"
-    path.write_text(text)
-    _must_work_or_say_why(lambda p: build(load_pipeline(p)), path)
+    _check_file(tmp_path_factory, "pipeline.json", text, lambda p: build(load_pipeline(p)))
 
 
 def test_the_generators_make_valid_inputs_too(tmp_path):

@@ -40,7 +40,6 @@ LLOYD = 4
 #: a query's cell hold every target within the radius, and 2.4 times fewer others than
 #: 3x3x3 cells of the radius.
 _CELLS_PER_RADIUS = 2
-SEARCHES = ("auto", "exact", "inverted")
 
 
 def _empty():
@@ -68,8 +67,9 @@ def descriptor_neighbours(q_xyz: np.ndarray, q_f: np.ndarray, t_xyz: np.ndarray,
     t_sq = (t_xyz ** 2).sum(axis=1)
     out_q, out_t, out_c = [], [], []
     for qi, ti in blocks:
-        for a in range(0, len(qi), max(1, BLOCK // len(ti))):
-            q = qi[a:a + max(1, BLOCK // len(ti))]
+        step = max(1, BLOCK // len(ti))
+        for a in range(0, len(qi), step):
+            q = qi[a:a + step]
             cost = 2.0 - 2.0 * (q_f[q] @ t_f[ti].T)
             p = q_xyz[q]
             d2 = (p ** 2).sum(axis=1)[:, None] + t_sq[ti][None, :] - 2.0 * (p @ t_xyz[ti].T)

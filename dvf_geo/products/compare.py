@@ -154,8 +154,8 @@ def read_stations(path: str | os.PathLike, columns: dict[str, str] | None = None
     sigma, spos = _sigma(table, rows, lines, names, columns)
     extra = {h: np.array([r[i] for r in rows], dtype=object) for i, h in enumerate(header)
              if i not in pos.values() and i not in spos}
-    extra = {h: np.array([table.number(x) for x in v]) if all(
-        np.isfinite([table.number(x) for x in v])) else v for h, v in extra.items()}
+    parsed = {h: np.array([table.number(x) for x in v]) for h, v in extra.items()}
+    extra = {h: parsed[h] if np.isfinite(parsed[h]).all() else v for h, v in extra.items()}
     return Stations(path, names, values[:, :3], values[:, 3:], extra, sigma)
 
 
