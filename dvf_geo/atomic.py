@@ -41,9 +41,10 @@ def output_faults(out: str | os.PathLike) -> Iterator[None]:
 
 
 @contextmanager
-def staged_products(out: str | os.PathLike, products: tuple[str, ...]) -> Iterator[Path]:
+def staged_products(out: str | os.PathLike, products: tuple[str, ...],
+                    mark: str = "run.json") -> Iterator[Path]:
     """Yield a staging folder inside ``out`` to write the products into. When the block
-    succeeds they replace the previous products together (``run.json``, the mark of a
+    succeeds they replace the previous products together (``mark``, the sign of a
     finished run, last; previous products this run did not write are removed); when it
     fails, the previous products are left as they were."""
     import shutil
@@ -55,8 +56,8 @@ def staged_products(out: str | os.PathLike, products: tuple[str, ...]) -> Iterat
     stage.mkdir()
     try:
         yield stage
-        (out / "run.json").unlink(missing_ok=True)
-        for p in sorted(products, key=lambda p: p == "run.json"):      # run.json last
+        (out / mark).unlink(missing_ok=True)
+        for p in sorted(products, key=lambda p: p == mark):            # the mark last
             if (stage / p).exists():
                 os.replace(stage / p, out / p)
             else:

@@ -1,0 +1,175 @@
+"""The report of ``dvfgeo series``: one self-contained HTML page (figures embedded).
+
+Magnitude against time is drawn per region: the moving areas are found in the data (the
+points significant at the last epoch, joined on a plan grid of 1/50 of the slope's extent,
+the largest connected areas first) and the stable ground is every point with a vector that
+is never significant. With a series comparison (:func:`.compare.compare` of ``series.laz``
+with dated stations) each station's measured and estimated series is drawn too.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+import os
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import atomic_path
+from .report import _CSS, _figure, _map, _table, thin_xy
+from .series import SeriesField
+
+#: Most moving areas drawn, and the grid (cells across the extent) that joins them.
+MAX_REGIONS, REGION_GRID = 6, 50
+
+
+def regions(xy: np.ndarray, significant: np.ndarray, vectors: np.ndarray
+            ) -> tuple[np.ndarray, list[str]]:
+    """Each point's region (-1: none) and the regions' names: the moving areas (largest
+    first), then the stable ground."""
+    from scipy import ndimage
+
+    label = np.full(len(xy), -1)
+    names: list[str] = []
+    if significant.any():
+        lo = xy.min(axis=0)
+        cell = max(float(np.ptp(xy, axis=0).max()) / REGION_GRID, 1e-9)
+        ij = np.floor((xy - lo) / cell).astype(np.int64)
+        grid = np.zeros(ij.max(axis=0) + 1, bool)
+        grid[tuple(ij[significant].T)] = True
+        lab, k = ndimage.label(grid, structure=np.ones((3, 3)))
+        point_lab = np.where(significant, lab[tuple(ij.T)], 0)
+        sizes = np.bincount(point_lab, minlength=k + 1)[1:]
+        for rank, comp in enumerate(np.argsort(-sizes)[:MAX_REGIONS]):
+            if sizes[comp] < max(10, 0.01 * significant.sum()):
+                break
+            label[point_lab == comp + 1] = rank
+            names.append(f"moving area {rank + 1}")
+    stable = vectors & ~significant & (label < 0)
+    label[stable] = len(names)
+    names.append("stable ground")
+    return label, names
+
+
+def _png(fig) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def _figure_html(fig, caption: str) -> str:
+    return (f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,'
+            f'{_png(fig)}"><figcaption>{html.escape(caption)}</figcaption></figure>')
+
+
+def _time_plot(field: SeriesField, label: np.ndarray, names: list[str]) -> str:
+    import matplotlib.dates as mdates
+
+    fig, (ax, bx) = _figure(2, 11.0, 4.5)
+    times = [t.replace(tzinfo=None) for t in field.times]
+    epochs = [field.epoch(i) for i in range(1, field.n + 1)]
+    mag = np.column_stack([np.zeros(len(label))] + [np.linalg.norm(e["d"], axis=1)
+                                                    for e in epochs])
+    lod = np.column_stack([np.zeros(len(label))] + [e["lod"] for e in epochs])
+    xy = field.cloud.xyz[:, :2] - field.cloud.xyz[:, :2].min(axis=0)
+    for r, name in enumerate(names):
+        sel = label == r
+        with np.errstate(all="ignore"):
+            q = np.nanpercentile(np.where(sel[:, None], mag, np.nan), [25, 50, 75], axis=0)
+            lq = np.nanmedian(np.where(sel[:, None], lod, np.nan), axis=0)
+        line, = ax.plot(times, q[1], marker="o", label=f"{name} ({int(sel.sum())} points)")
+        ax.fill_between(times, q[0], q[2], color=line.get_color(), alpha=0.2)
+        ax.plot(times, lq, ls=":", color=line.get_color())
+        keep = thin_xy(xy[sel], np.zeros(int(sel.sum())), 20_000)
+        bx.scatter(xy[sel][keep, 0], xy[sel][keep, 1], s=1.0, linewidths=0,
+                   color=line.get_color())
+    ax.set(title="Cumulative displacement since E0 (median, quartiles; dotted: median "
+           "LoD95)", ylabel="m")
+    ax.xaxis.set_major_formatter(mdates.ConciseDateFormatter(ax.xaxis.get_major_locator()))
+    ax.legend(fontsize=7)
+    bx.set(title="Regions", xlabel="x - x0 (m)", ylabel="y - y0 (m)", aspect="equal")
+    return _figure_html(fig, "Magnitude against time per region (the moving areas are the "
+                        "points significant at the last epoch, joined on a plan grid).")
+
+
+def _maps(field: SeriesField) -> str:
+    xyz = field.cloud.xyz
+    xy = xyz[:, :2] - xyz[:, :2].min(axis=0)
+    keep = thin_xy(xy, xyz[:, 2], 150_000)
+    last = np.linalg.norm(field.epoch(field.n)["d"], axis=1)
+    vel = np.linalg.norm(field.rate("velocity")["d"], axis=1)
+    fig, (ax, bx, cx) = _figure(3, 15.0, 4.8)
+    _map(fig, ax, xy[keep], last[keep], f"E0 to E{field.n}: magnitude", "m", cmap="viridis")
+    _map(fig, bx, xy[keep], vel[keep], "Velocity", f"m/{field.unit}", cmap="magma")
+    closure = np.where(field.traj.dof > 0, field.traj.closure.astype(float), np.nan)
+    _map(fig, cx, xy[keep], closure[keep], "Closure (1: direct and chained disagree)",
+         "flag", cmap="coolwarm", vmin=0, vmax=1)
+    return _figure_html(fig, "Maps in local coordinates (x0, y0: the minimum of E0).")
+
+
+def _station_plots(compare: dict) -> str:
+    """Each station's measured magnitude against the series' estimate over time."""
+    rows = [r for r in compare.get("rows", []) if r.get("datetime")]
+    if not rows:
+        return ""
+    names = sorted({r["name"] for r in rows})[:4]
+    fig, axes = _figure(len(names), 3.4 * len(names), 3.4)
+    for ax, name in zip(axes, names):
+        mine = sorted((r for r in rows if r["name"] == name), key=lambda r: r["datetime"])
+        t = [datetime.fromisoformat(r["datetime"].replace("Z", "+00:00")).replace(tzinfo=None)
+             for r in mine]
+        ax.plot(t, [r.get("ds") for r in mine], "ko-", label="station")
+        ax.plot(t, [r.get("nn_ds") for r in mine], "s--", label="nearest estimate")
+        ax.plot(t, [r.get("mean_ds") for r in mine], "^:", label="mean in radius")
+        ax.set(title=name, ylabel="m")
+        ax.tick_params(axis="x", labelrotation=45, labelsize=7)
+        ax.legend(fontsize=6)
+    return _figure_html(fig, "Stations: measured and estimated cumulative magnitude "
+                        "(the first four stations; all in the comparison's CSV).")
+
+
+def write_series_report(path: str | os.PathLike, field: SeriesField, info: dict,
+                        compare: dict | None = None) -> Path:
+    """Write the series' HTML report to ``path`` (atomically)."""
+    e = html.escape
+    counts = info["counts"]
+    epoch_rows = [[ep["index"], Path(ep["file"]).name, ep["datetime"],
+                   *(counts["epochs"].get(f"E{ep['index']}", {}).get(k) for k in
+                     ("vectors", "normal_distances", "significant"))]
+                  for ep in info["epochs"]]
+    pair_rows = [[p["name"], p["status"], p.get("mode"), p.get("total_s")]
+                 for p in info["pairs"]]
+    c = counts["closure"]
+    closure = [["points tested", c["tested"]], ["failed at 95 %", c["failed"]],
+               ["passed (share)", c["passed_share"]],
+               ["shared-epoch share ρ (estimated)", info["shared_share"]],
+               ["velocity vectors", counts["velocity"]["vectors"]],
+               ["significant velocities", counts["velocity"]["significant"]]]
+    sig = field.epoch(field.n)["sig"] > 0
+    vectors = np.isfinite(field.epoch(field.n)["d"]).all(1)
+    label, names = regions(field.cloud.xyz[:, :2], sig, vectors)
+    sections = [
+        ("Epochs", _table(epoch_rows, ["epoch", "file", "date-time (UTC)", "vectors",
+                                       "normal distances", "significant"])),
+        ("Pairs", _table(pair_rows, ["pair", "status", "mode", "seconds"])),
+        ("Closure and rates", _table(closure)),
+        ("Time series", _time_plot(field, label, names)),
+        ("Maps", _maps(field)),
+    ]
+    if compare:
+        sections.append(("Stations", _station_plots(compare)))
+    sections.append(("Configuration", f"<pre>{e(json.dumps(info['config'], indent=2))}</pre>"))
+    when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    body = "".join(f"<h2>{e(h)}</h2>{s}" for h, s in sections)
+    title = f"dvf-geo series report: {len(info['epochs'])} epochs"
+    text = (f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>{e(title)}'
+            f"</title><style>{_CSS}</style></head><body><h1>{e(title)}</h1><p>Velocities in "
+            f"m/{e(field.unit)}; report made {e(when)}.</p>{body}</body></html>\n")
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return path

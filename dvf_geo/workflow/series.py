@@ -1,0 +1,244 @@
+"""``dvfgeo series``: the displacement history of a slope over many epochs.
+
+Every pair of the series (:func:`.trajectories.series_pairs`: E0 to each later epoch, and
+each epoch to the next) is one ``dvfgeo run`` into ``OUT/pairs/E{a}-E{b}``: a resumable unit.
+A pair whose inputs and configuration are unchanged is read back, not recomputed; a pair
+that was interrupted resumes its finished tiles. Then every point of E0 gets its pairs'
+observations (a consecutive pair's field is looked up where the point is at that pair's
+first epoch), and :func:`.trajectories.adjust` combines them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .. import __version__
+from ..atomic import output_faults, prepare_out_dir, run_lock, staged_products, write_json
+from ..config import RunConfig
+from ..dimensions import COVARIANCE_NAMES, full_covariance
+from ..io import read_points
+from ..products.series import SeriesField, write_series_gpkg, write_series_laz
+from ..products.series_report import write_series_report
+from ..progress import silent
+from ..timing import Timer
+from .records import versions
+from .run import PRODUCTS as PAIR_PRODUCTS
+from .run import run
+from .series_inputs import Epoch, Series, iso
+from .trajectories import adjust, estimate_share, fill_free, observation, series_pairs
+
+PRODUCTS = ("series.laz", "series.gpkg", "report.html", "series.json")
+#: A consecutive pair's field is looked up within this many of its epoch's mean resolutions.
+LOOKUP_RESOLUTIONS = 2.0
+
+
+def pair_name(a: int, b: int) -> str:
+    return f"E{a}-E{b}"
+
+
+def _stamp(path: Path | None) -> list:
+    """What identifies a file or folder's content cheaply: its path, sizes and times."""
+    if path is None:
+        return []
+    path = Path(path).resolve()
+    files = sorted(path.iterdir()) if path.is_dir() else [path]
+    return [str(path)] + [(f.name, f.stat().st_size, f.stat().st_mtime_ns) for f in files
+                          if f.is_file()]
+
+
+def _pair_key(a: Epoch, b: Epoch, cfg: RunConfig) -> str:
+    parts = [_stamp(e.file) + _stamp(e.images) + _stamp(e.cameras) for e in (a, b)]
+    text = json.dumps([parts, cfg.to_dict()], sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _pair_config(a: Epoch, b: Epoch, cfg: RunConfig, log) -> tuple[RunConfig, bool]:
+    """The pair's configuration and whether it uses images (both epochs must have them)."""
+    images = a.images is not None and b.images is not None
+    if not images and cfg.mode in ("fusion", "2d"):
+        log(f"{(b if a.images is not None else a).file}: no images; its pairs run in 3d mode")
+        return dataclasses.replace(cfg, mode="3d"), False
+    return cfg, images
+
+
+def run_pair(epochs: tuple[Epoch, ...], a: int, b: int, out: Path, cfg: RunConfig,
+             overwrite: bool, log, progress, **execution) -> dict:
+    """Run (or reuse) the pair (a, b) into ``out/pairs/E{a}-E{b}``; its record."""
+    ea, eb = epochs[a], epochs[b]
+    pcfg, images = _pair_config(ea, eb, cfg, log)
+    folder = out / "pairs" / pair_name(a, b)
+    key = _pair_key(ea, eb, pcfg)
+    key_file = folder / "pair.json"
+    done = (folder / "run.json").is_file()
+    try:
+        same = json.loads(key_file.read_text())["key"] == key
+    except (OSError, ValueError, KeyError, TypeError):
+        same = False
+    rec = {"pair": [a, b], "name": pair_name(a, b), "folder": str(folder.relative_to(out))}
+    if done and same and not overwrite:
+        info = json.loads((folder / "run.json").read_text())
+        return rec | {"status": "reused", "total_s": info["timings_s"]["total"],
+                      "mean_resolution_m": info["mean_resolution_m"], "mode": info["mode"]}
+    if not done:                 # a kill while products were moved: drop the partial ones
+        for p in PAIR_PRODUCTS:
+            (folder / p).unlink(missing_ok=True)
+    folder.mkdir(parents=True, exist_ok=True)
+    write_json(key_file, {"key": key, "pair": [a, b], "source": str(ea.file),
+                          "target": str(eb.file)})
+    img = {} if not images else {"source_images": ea.images, "source_cameras": ea.cameras,
+                                 "target_images": eb.images, "target_cameras": eb.cameras}
+    info = run(ea.file, eb.file, folder, pcfg, overwrite=overwrite or (done and not same),
+               progress=progress, log=log, **img, **execution)
+    return rec | {"status": "computed", "total_s": info["timings_s"]["total"],
+                  "mean_resolution_m": info["mean_resolution_m"], "mode": info["mode"]}
+
+
+@dataclasses.dataclass
+class PairField:
+    """A pair's field as read back: points, observations and the source normals."""
+
+    xyz: np.ndarray
+    d: np.ndarray
+    cov: np.ndarray
+    normal: np.ndarray
+    vector: np.ndarray          #: the run's own vectors (NaN where none)
+
+
+def read_pair(folder: Path) -> PairField:
+    """The observations of a pair's ``displacements.laz`` (see :func:`.observation`)."""
+    cloud = read_points(folder / "displacements.laz")
+    dims = cloud.dims
+    vector = np.column_stack([dims[f"Displacement{c}"] for c in "XYZ"]).astype(np.float64)
+    cov = full_covariance(np.column_stack([dims[n] for n in COVARIANCE_NAMES]))
+    normal = np.column_stack([dims[f"DVFNormal{c}"] for c in "XYZ"]).astype(np.float64)
+    nd = dims["DVFNormalDistance"].astype(np.float64)
+    nvar = (dims["DVFNormalLoD95"].astype(np.float64) / 1.96) ** 2
+    d, cov = observation(vector, cov, normal, nd, nvar)
+    return PairField(cloud.xyz, d, cov, normal, vector)
+
+
+def _on_reference(field: PairField, xyz0: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """Index of each reference point in a direct pair's points (-1: missing)."""
+    if len(field.xyz) == len(xyz0) and np.allclose(field.xyz, xyz0, atol=1e-6, rtol=0):
+        return np.arange(len(xyz0))
+    dist, idx = cKDTree(field.xyz - origin).query(xyz0 - origin, distance_upper_bound=1e-3)
+    return np.where(np.isfinite(dist), idx, -1)
+
+
+def _take(field: PairField, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    ok = idx >= 0
+    d, cov = np.full((len(idx), 3), np.nan), np.full((len(idx), 3, 3), np.nan)
+    d[ok], cov[ok] = field.d[idx[ok]], field.cov[idx[ok]]
+    return d, cov
+
+
+def observations(out: Path, records: dict, xyz0: np.ndarray, n: int):
+    """Every reference point's observation of every pair: (N, m, 3), (N, m, 3, 3), the
+    reference normals, the direct pairs' vectors (N, n, 3) and the share of points each
+    consecutive pair reached."""
+    pairs = series_pairs(n + 1)
+    origin = xyz0.min(axis=0)
+    N = len(xyz0)
+    d, cov = np.full((N, len(pairs), 3), np.nan), np.full((N, len(pairs), 3, 3), np.nan)
+    normal, direct = None, np.full((N, n, 3), np.nan)
+    pos = xyz0.copy()              # each point's position at the previous epoch
+    reached = {}
+    for i in range(1, n + 1):
+        p = pairs.index((0, i))
+        field = read_pair(out / records[(0, i)]["folder"])
+        idx = _on_reference(field, xyz0, origin)
+        d[:, p], cov[:, p] = _take(field, idx)
+        direct[idx >= 0, i - 1] = field.vector[idx[idx >= 0]]
+        if normal is None:
+            normal = np.full((N, 3), np.nan)
+            normal[idx >= 0] = field.normal[idx[idx >= 0]]
+        if i >= 2:
+            q = pairs.index((i - 1, i))
+            step = read_pair(out / records[(i - 1, i)]["folder"])
+            radius = LOOKUP_RESOLUTIONS * records[(i - 1, i)]["mean_resolution_m"]
+            dist, idx = cKDTree(step.xyz - origin).query(pos - origin,
+                                                        distance_upper_bound=radius)
+            idx = np.where(np.isfinite(dist), idx, -1)
+            d[:, q], cov[:, q] = _take(step, idx)
+            reached[pair_name(i - 1, i)] = float(np.mean(np.isfinite(d[:, q]).all(1)))
+            chained = pos + np.where(_full(d[:, q], cov[:, q])[:, None], d[:, q], 0.0)
+        else:
+            chained = pos
+        known = _full(d[:, p], cov[:, p])
+        pos = np.where(known[:, None], xyz0 + d[:, p], chained)
+    return pairs, d, cov, normal, direct, reached
+
+
+def _full(d: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Observations that determine all three directions."""
+    ok = np.isfinite(d).all(1) & np.isfinite(cov).all((1, 2))
+    out = np.zeros(len(d), bool)
+    if ok.any():
+        out[ok] = np.linalg.eigvalsh(cov[ok])[:, -1] < 1e4
+    return out
+
+
+def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = False,
+           progress=silent, log=print, workers: int | None = None,
+           scheduler: str | None = None, worker_memory: str = "auto",
+           memory: str = "auto") -> dict:
+    """Estimate the displacement history of the epochs of ``spec`` into ``out``.
+
+    Returns the content of ``series.json``. ``workers``, ``scheduler``, ``worker_memory``
+    and ``memory`` are passed to each pair's run (its tiles run on Dask).
+    """
+    cfg = cfg or RunConfig()
+    epochs, n = spec.epochs, len(spec.epochs) - 1
+    prepare_out_dir(out, PRODUCTS, overwrite, create=False)
+    timer = Timer()
+    with run_lock(out):
+        out = prepare_out_dir(out, PRODUCTS, overwrite, keep=True)
+        order = [(0, 1)] + [p for i in range(2, n + 1) for p in ((0, i), (i - 1, i))]
+        records = {}
+        execution = {"workers": workers, "scheduler": scheduler,
+                     "worker_memory": worker_memory, "memory": memory}
+        with timer.stage("pairs"):
+            for k, (a, b) in enumerate(order):
+                sub = (lambda s, f, k=k: progress(f"pair {pair_name(a, b)}: {s}",
+                                                  0.9 * (k + f) / len(order)))
+                records[(a, b)] = run_pair(epochs, a, b, out, cfg, overwrite, log, sub,
+                                           **execution)
+        progress("adjust", 0.9)
+        with timer.stage("read_pairs"):
+            cloud = read_points(epochs[0].file)
+            pairs, d, cov, normal, direct, reached = observations(out, records, cloud.xyz, n)
+        times = spec.times()
+        with timer.stage("adjust"):
+            share = estimate_share(d, cov, pairs, times)
+            traj = fill_free(adjust(d, cov, pairs, times, share), direct)
+        field = SeriesField(cloud, [e.time for e in epochs], traj, normal, spec.unit)
+        progress("write", 0.95)
+        with output_faults(out), staged_products(out, PRODUCTS, "series.json") as stage:
+            with timer.stage("write"):
+                write_series_laz(stage / "series.laz", field)
+                gpkg = write_series_gpkg(stage / "series.gpkg", field)
+                counts = field.counts()
+            info = {
+                "dvf_geo": __version__, "versions": versions(), "config": cfg.to_dict(),
+                "epochs": [{"index": k, **e.to_dict()} for k, e in enumerate(epochs)],
+                "dated": spec.dated, "time_unit": spec.unit,
+                "pairs": [records[p] for p in order],
+                "pairs_computed": sum(r["status"] == "computed" for r in records.values()),
+                "shared_share": share, "consecutive_reached": reached,
+                "counts": counts, "gpkg": gpkg, "timings_s": timer.to_dict(),
+                "reference": {"file": str(epochs[0].file), "datetime": iso(epochs[0].time),
+                              "points": len(cloud)},
+            }
+            with timer.stage("report"):
+                write_series_report(stage / "report.html", field, info)
+            info["timings_s"] = timer.to_dict()
+            write_json(stage / "series.json", info)
+    progress("done", 1.0)
+    return info

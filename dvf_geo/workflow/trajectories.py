@@ -1,0 +1,259 @@
+"""The displacement history of every reference point, adjusted from the pairs of a series.
+
+Each pair (a, b) of epochs observes, at a reference point of E0, the difference x_b - x_a of
+the cumulative displacements since E0 (x_0 = 0). The direct pairs (0, i) and the consecutive
+pairs (i-1, i) together over-determine x_1..x_n; a least-squares adjustment per point (as in
+a geodetic network) gives the combined x with its covariance, the velocity and the
+acceleration, and one joint χ² test of the residuals: the closure of direct against chained.
+
+Pairs that share an epoch share that epoch's scan, so their errors correlate. Each pair's
+error is modelled as Σ^{1/2}(√(ρ/2)(s_a z_a + s_b z_b) + √(1-ρ) z_ab), z_e a standard normal
+vector per epoch, z_ab one per pair, s = -1 for the pair's first epoch and +1 for its second:
+the pair's covariance stays Σ and two pairs sharing epoch e get the cross-covariance
+s s ρ/2 Σ_p^{1/2} Σ_q^{1/2}. The share ρ is estimated from the closures themselves (a variance
+component estimate, :func:`estimate_share`). Only the determined directions of each pair
+(variance below :data:`DETERMINED_LIMIT`) enter: in each pair's eigenbasis the whitened
+cross-covariance is s s ρ/2 V_pᵀV_q, whatever the variances.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+from ..dimensions import DETERMINED_LIMIT, FREE_VARIANCE
+
+#: Points adjusted at once (memory: about (9 rows per epoch)² floats per point).
+CHUNK = 20_000
+#: The largest shared share ρ (at 1 the model is singular).
+MAX_SHARE = 0.9
+
+
+def series_pairs(n_epochs: int) -> list[tuple[int, int]]:
+    """The pairs of a series of ``n_epochs``: the direct pairs (0, i) for i = 1..n, then the
+    consecutive pairs (i-1, i) for i = 2..n ((0, 1) is both)."""
+    n = n_epochs - 1
+    return [(0, i) for i in range(1, n + 1)] + [(i - 1, i) for i in range(2, n + 1)]
+
+
+def observation(d: np.ndarray, cov: np.ndarray, normal: np.ndarray, distance: np.ndarray,
+                variance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One pair's observation at each point: its vector and covariance, or where it has
+    no vector, its normal distance as a rank-1 vector (free across the normal)."""
+    d, cov = np.array(d, np.float64), np.array(cov, np.float64)
+    vec = np.isfinite(d).all(1) & np.isfinite(cov).all((1, 2))
+    nrm = ~vec & np.isfinite(distance) & (variance > 0) & np.isfinite(normal).all(1)
+    u = np.asarray(normal[nrm], np.float64)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)        # stored as float32
+    nn = np.einsum("ni,nj->nij", u, u)
+    d[nrm] = distance[nrm, None] * u
+    cov[nrm] = variance[nrm, None, None] * nn + FREE_VARIANCE * (np.eye(3) - nn)
+    none = ~(vec | nrm)
+    d[none], cov[none] = np.nan, np.nan
+    return d, cov
+
+
+@dataclass
+class Trajectories:
+    """The adjusted history of N points over n later epochs (see the module docstring).
+
+    ``x``: (N, n, 3) cumulative displacement (determined directions; 0 in free ones),
+    ``cov``: (N, n, 3, 3); ``velocity``, ``acceleration``: (N, 3) with (N, 3, 3)
+    covariances (NaN acceleration with fewer than 3 later epochs); ``chi2``, ``dof``: the
+    closure test's statistic and degrees of freedom (0: nothing to close); ``share``: ρ.
+    """
+
+    x: np.ndarray
+    cov: np.ndarray
+    velocity: np.ndarray
+    velocity_cov: np.ndarray
+    acceleration: np.ndarray
+    acceleration_cov: np.ndarray
+    chi2: np.ndarray
+    dof: np.ndarray
+    share: float
+    vector: np.ndarray | None = None      #: (N, n): a vector is given (see fill_free)
+
+    @property
+    def closure(self) -> np.ndarray:
+        """1 where the closure test fails at 95 %."""
+        return fails(self.chi2, self.dof)
+
+
+def fill_free(traj: Trajectories, direct: np.ndarray) -> Trajectories:
+    """Give a vector wherever all its directions are determined or the direct pair gave
+    one: the directions the adjustment leaves free take the direct vector's components
+    (their variance stays free), so the series never has fewer vectors than its pairs."""
+    lam, V = np.linalg.eigh(np.where(np.isfinite(traj.cov), traj.cov, 0.0))
+    free = (lam >= DETERMINED_LIMIT) | ~np.isfinite(traj.cov).all((-1, -2))[..., None]
+    has = np.isfinite(direct).all(-1)
+    fallback = np.where(has[..., None], direct, 0.0)
+    # replace the free components: x + V_free V_freeᵀ (direct - x)
+    diff = np.einsum("nkij,nkj->nki", np.einsum("nkia,nka,nkja->nkij", V, free, V),
+                     fallback - np.nan_to_num(traj.x))
+    x = np.where(has[..., None], np.nan_to_num(traj.x) + diff, traj.x)
+    full = ~free.any(-1)
+    traj.x, traj.vector = x, full | has
+    return traj
+
+
+def fails(stat: np.ndarray, dof: np.ndarray) -> np.ndarray:
+    """Whether χ² statistics exceed their 95 % quantile (False at 0 degrees of freedom)."""
+    return (dof > 0) & (stat > chi2.ppf(0.95, np.maximum(dof, 1)))
+
+
+def _whiten(d: np.ndarray, cov: np.ndarray):
+    """Each pair in its eigenbasis: whitened values (N, m, 3), eigenvectors (N, m, 3, 3),
+    1/σ (N, m, 3) and the determined directions (N, m, 3)."""
+    ok = np.isfinite(d).all(-1) & np.isfinite(cov).all((-1, -2))
+    safe = np.where(ok[..., None, None], cov, np.eye(3))
+    lam, V = np.linalg.eigh(safe)
+    det = ok[..., None] & (lam < DETERMINED_LIMIT) & (lam > 1e-12)
+    inv = np.where(det, 1.0 / np.sqrt(np.where(det, lam, 1.0)), 0.0)
+    y = np.einsum("nmij,nmi->nmj", V, np.where(ok[..., None], d, 0.0)) * inv
+    return y, V, inv, det
+
+
+def _design(pairs: list[tuple[int, int]], n: int) -> np.ndarray:
+    """(m, n) coefficients of x_1..x_n in each pair's observation."""
+    B = np.zeros((len(pairs), n))
+    for p, (a, b) in enumerate(pairs):
+        B[p, b - 1] += 1.0
+        if a > 0:
+            B[p, a - 1] -= 1.0
+    return B
+
+
+def _sharing(pairs: list[tuple[int, int]]) -> np.ndarray:
+    """(m, m) sum of s_p(e) s_q(e) over the epochs e that pairs p ≠ q share."""
+    m = len(pairs)
+    S = np.zeros((m, m))
+    for p, (a, b) in enumerate(pairs):
+        for q, (c, e) in enumerate(pairs):
+            if p != q:
+                sp, sq = {a: -1, b: 1}, {c: -1, e: 1}
+                S[p, q] = sum(sp[k] * sq[k] for k in sp.keys() & sq.keys())
+    return S
+
+
+def _solve(normal: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pseudo-inverse solution, covariance (free directions get FREE_VARIANCE) and the
+    number of determined directions of batched normal equations."""
+    mu, W = np.linalg.eigh(normal)
+    det = mu > 1.0 / DETERMINED_LIMIT
+    inv = np.where(det, 1.0 / np.where(det, mu, 1.0), 0.0)
+    sol = np.einsum("nij,nj,nkj,nk->ni", W, inv, W, rhs)
+    cov = np.einsum("nij,nj,nkj->nik", W, np.where(det, inv, FREE_VARIANCE), W)
+    return sol, cov, det.sum(1)
+
+
+def _fit(At: np.ndarray, yt: np.ndarray, H: np.ndarray | None):
+    """GLS fit of whitened design ``At`` (N, M, U) times ``H`` (U, k) to ``yt``: solution,
+    covariance, residual χ² and the number of determined parameters."""
+    A = At if H is None else At @ H
+    sol, cov, rank = _solve(np.einsum("nmi,nmj->nij", A, A), np.einsum("nmi,nm->ni", A, yt))
+    res = yt - np.einsum("nmi,ni->nm", A, sol)
+    return sol, cov, np.einsum("nm,nm->n", res, res), rank
+
+
+def _adjust_chunk(d, cov, pairs, n, times, share, with_rates=True):
+    """Adjust one chunk of points: see :func:`adjust`."""
+    N, m = d.shape[:2]
+    y, V, inv, det = _whiten(d, cov)
+    # whitened design: row (p, j) = inv_pj v_pjᵀ Σ_k B_pk x_k
+    B = _design(pairs, n)
+    A = np.einsum("nmij,nmj,mk->nmjki", V, inv, B).reshape(N, 3 * m, 3 * n)
+    yv = y.reshape(N, 3 * m)
+    R = np.einsum("pq,npij,nqik->npjqk", _sharing(pairs) * share / 2, V, V)
+    detv = det.reshape(N, 3 * m)
+    R = R.reshape(N, 3 * m, 3 * m) * (detv[:, :, None] & detv[:, None, :])
+    R[:, np.arange(3 * m), np.arange(3 * m)] = 1.0
+    G = np.linalg.cholesky(R)
+    At = np.linalg.solve(G, A)
+    yt = np.linalg.solve(G, yv[..., None])[..., 0]
+    x, cx, t2, rank = _fit(At, yt, None)
+    dof = np.maximum(detv.sum(1) - rank, 0)
+    out = {"x": x.reshape(N, n, 3), "cov_full": cx, "chi2": t2, "dof": dof}
+    if with_rates:
+        tau = np.asarray(times[1:], np.float64) - times[0]
+        eye = np.eye(3)
+        for name, H in (("velocity", np.kron(tau[:, None], eye)),
+                        ("acceleration", np.kron(np.column_stack([tau, tau ** 2 / 2]), eye))):
+            if name == "acceleration" and n < 3:
+                out[name] = np.full((N, 3), np.nan)
+                out[name + "_cov"] = np.full((N, 3, 3), np.nan)
+                continue
+            sol, c, t, r = _fit(At, yt, H)
+            # the model's misfit (a slide that accelerates is not linear) widens the rate's
+            # uncertainty: a posteriori variance factor where it exceeds 1
+            f = np.maximum(1.0, t / np.maximum(detv.sum(1) - r, 1))
+            k = 0 if name == "velocity" else 3
+            out[name] = sol[:, k:k + 3]
+            out[name + "_cov"] = c[:, k:k + 3, k:k + 3] * f[:, None, None]
+    return out
+
+
+def adjust(d: np.ndarray, cov: np.ndarray, pairs: list[tuple[int, int]], times: np.ndarray,
+           share: float) -> Trajectories:
+    """Adjust every point's history.
+
+    Parameters
+    ----------
+    d, cov
+        (N, m, 3) observations and (N, m, 3, 3) covariances of the ``pairs`` (NaN: none).
+    times
+        The n + 1 epochs' times (any unit: velocities come out per that unit).
+    share
+        ρ, the share of each pair's variance that comes from its two epochs' scans.
+    """
+    n = len(times) - 1
+    N = len(d)
+    x, cx = np.full((N, n, 3), np.nan), np.full((N, n, 3, 3), np.nan)
+    v, cv, a, ca = (np.full((N, 3), np.nan), np.full((N, 3, 3), np.nan),
+                    np.full((N, 3), np.nan), np.full((N, 3, 3), np.nan))
+    t2, dof = np.zeros(N), np.zeros(N, np.int64)
+    for s in range(0, N, CHUNK):
+        sl = slice(s, s + CHUNK)
+        o = _adjust_chunk(d[sl], cov[sl], pairs, n, times, share)
+        f = np.where(fails(o["chi2"], o["dof"]), o["chi2"] / np.maximum(o["dof"], 1), 1.0)
+        blocks = o["cov_full"].reshape(-1, n, 3, n, 3)
+        x[sl] = o["x"]
+        cx[sl] = np.einsum("nijik->nijk", blocks) * f[:, None, None, None]
+        v[sl], cv[sl] = o["velocity"], o["velocity_cov"] * f[:, None, None]
+        a[sl], ca[sl] = o["acceleration"], o["acceleration_cov"] * f[:, None, None]
+        t2[sl], dof[sl] = o["chi2"], o["dof"]
+    return Trajectories(x, cx, v, cv, a, ca, t2, dof, share)
+
+
+def estimate_share(d: np.ndarray, cov: np.ndarray, pairs: list[tuple[int, int]],
+                   times: np.ndarray, sample: int = 5_000, seed: int = 0) -> float:
+    """ρ from the closures: the share at which the median of the closure tests' p-values is
+    one half (their χ² distribution's median), found by bisection in [0, MAX_SHARE].
+
+    A robust variance component estimate: points whose closure truly fails do not move the
+    median. 0 when nothing can be closed (two epochs) or the closures are already wider
+    than independent pairs explain.
+    """
+    n = len(times) - 1
+    if n < 2 or not len(d):
+        return 0.0
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(d), min(sample, len(d)), replace=False)
+    d, cov = d[idx], cov[idx]
+
+    def median_p(rho: float) -> float:          # grows with ρ
+        o = _adjust_chunk(d, cov, pairs, n, times, rho, with_rates=False)
+        ok = o["dof"] > 0
+        return float(np.median(chi2.cdf(o["chi2"][ok], o["dof"][ok]))) if ok.any() else 1.0
+
+    if median_p(0.0) >= 0.5:
+        return 0.0
+    if median_p(MAX_SHARE) <= 0.5:
+        return float(MAX_SHARE)
+    lo, hi = 0.0, MAX_SHARE
+    for _ in range(7):                          # to 0.007
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if median_p(mid) < 0.5 else (lo, mid)
+    return (lo + hi) / 2
