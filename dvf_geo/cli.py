@@ -148,13 +148,17 @@ def main() -> None:
 @click.option("--pose-error-px", type=click.FloatRange(min=0), default=2.0, show_default=True,
               help="Error of the written camera poses, in pixels.")
 @click.option("--no-images", is_flag=True, help="Point clouds, truth and stations only.")
+@click.option("--n-epochs", type=int, default=2, show_default=True,
+              help="Number of epochs; 3 or more: a series whose motions evolve in time "
+                   "(epochs/, truth/, epochs.csv; docs/simulator.md).")
 @overwrite_option
 @progress_options
-def simulate(out, preset, seed, pose_error_px, no_images, overwrite, progress, quiet):
-    """Generate a simulated two-epoch TLS scene with images and ground truth in OUT."""
+def simulate(out, preset, seed, pose_error_px, no_images, n_epochs, overwrite, progress, quiet):
+    """Generate a simulated TLS scene (two or more epochs) with images and ground truth in OUT."""
     from .simulate import simulate as _simulate
 
-    info = _simulate(out, preset, seed, pose_error_px, overwrite, progress, not no_images)
+    info = _simulate(out, preset, seed, pose_error_px, overwrite, progress, not no_images,
+                     n_epochs)
     if not quiet:
         click.echo(f"{out}: {info['points']['source']} source and {info['points']['target']} "
                    f"target points, {info['images_per_epoch']} images per epoch, "

@@ -1,4 +1,4 @@
-"""Simulated two-epoch TLS scenes of a moving slope, with dense ground truth.
+"""Simulated two-epoch (or N-epoch) TLS scenes of a moving slope, with dense ground truth.
 
 ``simulate(out_dir, preset, seed)`` writes::
 
@@ -10,6 +10,11 @@
     images/{source,target}/*.png  the built-in camera's images of each epoch
     cameras/{source,target}/      COLMAP text models (cameras.txt, images.txt)
     scene.json                    preset, seed, regions, motions, counts, timings
+
+With ``n_epochs`` N >= 3 also ``epochs/E{k}.laz``, ``truth/E{k}.laz`` (E0's points with the
+cumulative displacement to epoch k), ``epochs.csv`` and per-epoch ``images/E{k}``,
+``cameras/E{k}``; source/target/truth.laz are copies of the first and last epoch's
+(:mod:`.series`, docs/simulator.md).
 """
 
 from __future__ import annotations
@@ -23,10 +28,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, OutputExistsError
-from .acquire import acquire, random_origin
+from .acquire import acquire, epoch_setups, random_origin
 from .random_scene import generate_random
 from .scene import REGIONS, build_scene
-from .texture import Lighting
+from .series import Timeline
 
 __all__ = ["PRESETS", "RANDOM", "REGIONS", "Preset", "simulate"]
 
@@ -72,8 +77,9 @@ PRESETS = {
 
 def simulate(out_dir: str | os.PathLike, preset: str | Preset = "small", seed: int = 0,
              pose_error_px: float = 2.0, overwrite: bool = False,
-             progress=None, images: bool = True) -> dict:
-    """Generate a two-epoch scene with images and ground truth into ``out_dir``.
+             progress=None, images: bool = True, n_epochs: int = 2) -> dict:
+    """Generate a two-epoch (or ``n_epochs``) scene with images and ground truth into
+    ``out_dir``.
 
     Parameters
     ----------
@@ -94,6 +100,9 @@ def simulate(out_dir: str | os.PathLike, preset: str | Preset = "small", seed: i
     images
         Render the camera images and write their COLMAP models (False: point clouds,
         truth and stations only, for scale tests).
+    n_epochs
+        Number of epochs (at least 2); 3 or more: a series whose motions evolve in time
+        (:mod:`.series`).
 
     Returns
     -------
@@ -108,6 +117,9 @@ def simulate(out_dir: str | os.PathLike, preset: str | Preset = "small", seed: i
         params, name = None, RANDOM
     else:
         raise InputError(f"unknown preset {preset!r} (choose {', '.join(PRESETS)}, {RANDOM})")
+    if isinstance(n_epochs, bool) or not isinstance(n_epochs, (int, np.integer)) or n_epochs < 2:
+        raise InputError(f"n_epochs must be an integer of at least 2, not {n_epochs!r}")
+    n_epochs = int(n_epochs)
     out = Path(out_dir)
     if out.exists() and not overwrite:
         raise OutputExistsError("output exists (use --overwrite to replace it)", out)
@@ -115,8 +127,9 @@ def simulate(out_dir: str | os.PathLike, preset: str | Preset = "small", seed: i
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     try:
-        info = (generate_random(tmp, seed, pose_error_px, progress, images) if params is None
-                else _generate(tmp, params, name, seed, pose_error_px, progress, images))
+        info = (generate_random(tmp, seed, pose_error_px, progress, images, n_epochs)
+                if params is None else
+                _generate(tmp, params, name, seed, pose_error_px, progress, images, n_epochs))
         if out.exists():
             shutil.rmtree(out)
         os.replace(tmp, out)
@@ -126,7 +139,7 @@ def simulate(out_dir: str | os.PathLike, preset: str | Preset = "small", seed: i
 
 
 def _generate(out: Path, p: Preset, preset_name: str, seed: int, pose_error_px: float,
-              progress, images: bool = True) -> dict:
+              progress, images: bool = True, n_epochs: int = 2) -> dict:
     report = progress or (lambda stage, fraction: None)
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
@@ -141,7 +154,8 @@ def _generate(out: Path, p: Preset, preset_name: str, seed: int, pose_error_px: 
     origin = random_origin(rng)
     toe = float(scene.height(p.width / 2, 0.0))
     station1 = np.array([p.width / 2 + rng.uniform(-5, 5), -p.distance, toe + 12.0])
-    stations = {1: [station1], 2: [station1 + rng.normal(0.0, 0.2, 3)]}
-    lights = {1: Lighting.random(rng), 2: Lighting.random(rng)}
+    stations, lights = epoch_setups(rng, [station1], n_epochs)
+    timeline = Timeline.draw(scene, n_epochs, rng) if n_epochs > 2 else None
     return acquire(out, scene, stations, lights, rng, origin, p.points, p.image_size,
-                   pose_error_px, report, images, head, lambda: time.perf_counter() - t0)
+                   pose_error_px, report, images, head, lambda: time.perf_counter() - t0,
+                   timeline=timeline)

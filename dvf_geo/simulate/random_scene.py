@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .acquire import acquire, random_origin
+from .acquire import acquire, epoch_setups, random_origin
 from .random_params import draw_parameters
 from .rocks import boulder_mesh, shrubs
 from .scene import (
@@ -38,7 +38,7 @@ from .scene import (
     slab_mesh,
     terrain_surface,
 )
-from .texture import Lighting
+from .series import Timeline
 
 IMAGE_SIZE = (1280, 960)
 
@@ -187,7 +187,7 @@ def build_random_scene(p: dict, grid: float, rng: np.random.Generator) -> Scene:
 
 
 def generate_random(out: Path, seed: int, pose_error_px: float, progress,
-                    images: bool = True) -> dict:
+                    images: bool = True, n_epochs: int = 2) -> dict:
     """Draw, build and scan the random scene of ``seed`` into ``out`` (see ``simulate``)."""
     report = progress or (lambda stage, fraction: None)
     t0 = time.perf_counter()
@@ -204,8 +204,9 @@ def generate_random(out: Path, seed: int, pose_error_px: float, progress,
     toe = float(scene.height(p["width_m"] / 2, 0.0))
     first = np.array([p["width_m"] / 2 + sc["lateral_m"], -sc["distance_m"], toe + sc["height_m"]])
     setups = [first] + ([first + [sc["setup_offset_m"], 0.0, 0.0]] if sc["setups"] == 2 else [])
-    stations = {1: setups, 2: [s + rng.normal(0.0, 0.2, 3) for s in setups]}
-    lights = {1: Lighting.random(rng), 2: Lighting.random(rng)}
+    stations, lights = epoch_setups(rng, setups, n_epochs)
+    timeline = Timeline.draw(scene, n_epochs, rng) if n_epochs > 2 else None
     texel = float(np.clip(0.5 * p["resolution_m"], 0.01, 0.1))
     return acquire(out, scene, stations, lights, rng, origin, p["points"], IMAGE_SIZE,
-                   pose_error_px, report, images, head, lambda: time.perf_counter() - t0, texel)
+                   pose_error_px, report, images, head, lambda: time.perf_counter() - t0, texel,
+                   timeline)

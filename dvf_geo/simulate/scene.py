@@ -1,9 +1,9 @@
 """Simulated landslide slope: fractal terrain, moving parts and their true motion.
 
 Everything here is in a local metric frame (x east, y north, z up) whose origin is added
-in float64 when points are written. Each surface carries its vertices at both epochs, so
-the true displacement of any surface point is the barycentric interpolation of its
-triangle's vertex displacements.
+in float64 when points are written. Each surface carries its vertices at both epochs (an
+epoch in between of a series: a share of that motion), so the true displacement of any
+surface point is the barycentric interpolation of its triangle's vertex displacements.
 """
 
 from __future__ import annotations
@@ -54,6 +54,15 @@ class Surface:
     def vertices(self, epoch: int) -> np.ndarray:
         """Vertex positions at epoch 1 or 2."""
         return self.v1 if epoch == 1 else self.v2
+
+    def at(self, fraction: float) -> np.ndarray:
+        """Vertex positions when ``fraction`` (0..1) of the motion v1 -> v2 has happened
+        (exactly ``v1`` at 0 and ``v2`` at 1)."""
+        if fraction == 0.0:
+            return self.v1
+        if fraction == 1.0:
+            return self.v2
+        return self.v1 + fraction * (self.v2 - self.v1)
 
 
 @dataclass

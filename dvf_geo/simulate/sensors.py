@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,18 +35,28 @@ class Caster:
         The simulated slope.
     epoch
         1 or 2: which vertex positions to cast against.
+    fractions
+        Instead of ``epoch``: each surface's share (0..1) of its motion v1 -> v2 (an epoch
+        of a series, :meth:`Surface.at`).
     """
 
-    def __init__(self, scene: Scene, epoch: int) -> None:
+    def __init__(self, scene: Scene, epoch: int = 1,
+                 fractions: Sequence[float] | None = None) -> None:
         import open3d as o3d
 
-        offsets = np.cumsum([0] + [len(s.v1) for s in scene.surfaces])
-        self.v1 = np.vstack([s.v1 for s in scene.surfaces])
-        self.v2 = np.vstack([s.v2 for s in scene.surfaces])
-        self.uv = np.vstack([s.uv for s in scene.surfaces])
-        self.tri = np.vstack([s.tri + o for s, o in zip(scene.surfaces, offsets)])
-        self.region = np.concatenate([s.region for s in scene.surfaces])
-        self.vertices = self.v1 if epoch == 1 else self.v2
+        surfaces = scene.surfaces
+        if fractions is None:
+            fractions = [0.0 if epoch == 1 else 1.0] * len(surfaces)
+        offsets = np.cumsum([0] + [len(s.v1) for s in surfaces])
+        self.v1 = np.vstack([s.v1 for s in surfaces])
+        self.v2 = np.vstack([s.v2 for s in surfaces])
+        self.uv = np.vstack([s.uv for s in surfaces])
+        self.tri = np.vstack([s.tri + o for s, o in zip(surfaces, offsets)])
+        self.region = np.concatenate([s.region for s in surfaces])
+        #: index in ``scene.surfaces`` of each merged triangle
+        self.surface = np.repeat(np.arange(len(surfaces), dtype=np.int32),
+                                 [len(s.tri) for s in surfaces])
+        self.vertices = np.vstack([s.at(f) for s, f in zip(surfaces, fractions)])
         self._o3d = o3d
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(o3d.core.Tensor(self.vertices.astype(np.float32)),
@@ -104,6 +115,7 @@ class Scan:
     region: np.ndarray       # uint8 region code (OUTLIER for outliers)
     rgb: np.ndarray          # float32 display colours in [0, 1]
     intensity: np.ndarray    # uint16
+    surface: np.ndarray      # index in scene.surfaces of the surface hit
 
 
 def angular_grid(az: tuple[float, float], el: tuple[float, float], step: float,
@@ -162,7 +174,8 @@ def scan(caster: Caster, station: np.ndarray, dirs: np.ndarray, rng: np.random.G
     cos_inc = np.abs(np.einsum("ij,ij->i", hits.normal, d))
     refl = (rad.mean(axis=1) / lighting.exposure) * (0.4 + 0.6 * cos_inc)
     intensity = np.clip(refl * 40000 * (100.0 / np.maximum(rng_t, 1.0)) ** 0.5, 0, 65535)
-    return Scan(measured, true_xyz, disp, region, rgb, intensity.astype(np.uint16))
+    return Scan(measured, true_xyz, disp, region, rgb, intensity.astype(np.uint16),
+                caster.surface[hits.tri])
 
 
 def camera_rays(camera: Camera) -> np.ndarray:
