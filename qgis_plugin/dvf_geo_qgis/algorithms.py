@@ -7,22 +7,27 @@ from pathlib import Path
 
 from qgis.core import (
     Qgis,
+    QgsProcessing,
     QgsProcessingAlgorithm,
     QgsProcessingContext,
     QgsProcessingException,
+    QgsProcessingLayerPostProcessorInterface,
     QgsProcessingOutputFile,
     QgsProcessingOutputFolder,
     QgsProcessingOutputHtml,
     QgsProcessingOutputString,
+    QgsProcessingOutputVectorLayer,
     QgsProcessingParameterBoolean,
     QgsProcessingParameterCrs,
     QgsProcessingParameterEnum,
     QgsProcessingParameterFile,
     QgsProcessingParameterFolderDestination,
+    QgsProcessingParameterMultipleLayers,
     QgsProcessingParameterNumber,
     QgsProcessingParameterPointCloudLayer,
     QgsProcessingParameterString,
     QgsVectorLayer,
+    QgsVectorLayerTemporalProperties,
 )
 from qgis.PyQt.QtCore import QCoreApplication
 from qgis.PyQt.QtGui import QIcon
@@ -47,6 +52,9 @@ FILE_BEHAVIOR = _enum("ProcessingFileParameterBehavior.File", QgsProcessingParam
 FOLDER_BEHAVIOR = _enum("ProcessingFileParameterBehavior.Folder", QgsProcessingParameterFile, "Folder")
 NUMBER_DOUBLE = _enum("ProcessingNumberParameterType.Double", QgsProcessingParameterNumber, "Double")
 NUMBER_INTEGER = _enum("ProcessingNumberParameterType.Integer", QgsProcessingParameterNumber, "Integer")
+TYPE_FILE = _enum("ProcessingSourceType.File", QgsProcessing, "TypeFile")
+INSTANT_FROM_FIELD = _enum("VectorTemporalMode.FeatureDateTimeInstantFromField",
+                           QgsVectorLayerTemporalProperties, "ModeFeatureDateTimeInstantFromField")
 
 
 def style_path(name):
@@ -57,8 +65,10 @@ def style_path(name):
     return None
 
 
-def load_vector(context, feedback, path, layer_name, display_name, style=None, output_name=None):
-    """Load a GeoPackage layer (with a .qml style) into the project when the algorithm ends."""
+def load_vector(context, feedback, path, layer_name, display_name, style=None, output_name=None,
+                post_processor=None):
+    """Load a GeoPackage layer (with a .qml style) into the project when the algorithm ends;
+    ``post_processor`` (a QgsProcessingLayerPostProcessorInterface) runs on it once loaded."""
     layer = QgsVectorLayer(f"{path}|layername={layer_name}", display_name, "ogr")
     if not layer.isValid():
         feedback.reportError(f"Could not open layer {layer_name} of {path}")
@@ -70,8 +80,42 @@ def load_vector(context, feedback, path, layer_name, display_name, style=None, o
             feedback.pushInfo(f"Style {qml} not applied: {message}")
     context.temporaryLayerStore().addMapLayer(layer)
     details = QgsProcessingContext.LayerDetails(display_name, context.project(), output_name or "")
+    if post_processor is not None:
+        details.setPostProcessor(post_processor)
     context.addLayerToLoadOnCompletion(layer.id(), details)
     return layer
+
+
+def set_time_instants(layer, field):
+    """Make a vector layer time-enabled: each feature an instant, its date-time in ``field``."""
+    props = layer.temporalProperties()
+    props.setIsActive(True)
+    props.setMode(INSTANT_FROM_FIELD)
+    props.setStartField(field)
+
+
+#: Processing holds a layer's post-processor by a C++ pointer only: the Python objects live here.
+_POST_PROCESSORS = set()
+
+
+class TimeInstantsPostProcessor(QgsProcessingLayerPostProcessorInterface):
+    """Sets a layer's temporal properties again once Processing has loaded it into the
+    project, after any default style of the Processing options was applied over ours (such
+    a style replaces the temporal properties the layer object was given)."""
+
+    def __init__(self, field):
+        super().__init__()
+        self.field = field
+
+    @classmethod
+    def create(cls, field):
+        processor = cls(field)
+        _POST_PROCESSORS.add(processor)
+        return processor
+
+    def postProcessLayer(self, layer, context, feedback):
+        if isinstance(layer, QgsVectorLayer) and layer.fields().indexOf(self.field) >= 0:
+            set_time_instants(layer, self.field)
 
 
 def load_point_cloud(context, feedback, path, display_name):
@@ -99,6 +143,11 @@ def load_point_cloud(context, feedback, path, display_name):
 class DvfGeoAlgorithm(QgsProcessingAlgorithm):
     """Shared bits of the dvf-geo algorithms."""
 
+    MODE, MAX_DISPLACEMENT, REGISTRATION_ERROR = "MODE", "MAX_DISPLACEMENT", "REGISTRATION_ERROR"
+    CONFIG, WORKERS = "CONFIG", "WORKERS"
+    LOAD, OVERWRITE, OUTPUT = "LOAD_LAYERS", "OVERWRITE", "OUTPUT"
+    MODES = ("auto", "fusion", "3d", "2d")
+
     def tr(self, text):
         return QCoreApplication.translate("dvfgeo", text)
 
@@ -118,6 +167,54 @@ class DvfGeoAlgorithm(QgsProcessingAlgorithm):
         value = self.parameterAsString(parameters, name, context)
         return value.strip() if value and value.strip() else None
 
+    def add_estimation_parameters(self):
+        """Mode, maximum displacement, registration error, configuration file and workers:
+        the options every estimate takes (dvfgeo run and dvfgeo series)."""
+        self.addParameter(QgsProcessingParameterEnum(
+            self.MODE, self.tr("Mode"), options=list(self.MODES), defaultValue=0))
+        self.addParameter(QgsProcessingParameterNumber(
+            self.MAX_DISPLACEMENT, self.tr("Maximum displacement (m)"), type=NUMBER_DOUBLE,
+            optional=True, minValue=0.0))
+        self.addParameter(QgsProcessingParameterNumber(
+            self.REGISTRATION_ERROR, self.tr("Co-registration error of the epochs (m, 1 sigma)"),
+            type=NUMBER_DOUBLE, optional=True, minValue=0.0))
+        self.addParameter(QgsProcessingParameterFile(
+            self.CONFIG, self.tr("Configuration file (TOML)"), behavior=FILE_BEHAVIOR,
+            fileFilter=self.tr("TOML (*.toml);;All files (*.*)"), optional=True))
+        self.addParameter(QgsProcessingParameterNumber(
+            self.WORKERS, self.tr("Parallel workers (0: none)"), type=NUMBER_INTEGER,
+            defaultValue=0, minValue=0))
+
+    def estimation_args(self, parameters, context):
+        """The command-line options of :meth:`add_estimation_parameters`' parameters."""
+        args = []
+        mode = self.MODES[self.parameterAsEnum(parameters, self.MODE, context)]
+        if mode != "auto":
+            args += ["--mode", mode]
+        config = self._optional_path(parameters, self.CONFIG, context)
+        if config:
+            args += ["--config", config]
+        if parameters.get(self.MAX_DISPLACEMENT) not in (None, ""):
+            value = self.parameterAsDouble(parameters, self.MAX_DISPLACEMENT, context)
+            if value > 0:
+                args += ["--max-displacement", repr(value)]
+        if parameters.get(self.REGISTRATION_ERROR) not in (None, ""):
+            value = self.parameterAsDouble(parameters, self.REGISTRATION_ERROR, context)
+            args += ["--registration-error", repr(value)]
+        workers = self.parameterAsInt(parameters, self.WORKERS, context)
+        if workers > 0:
+            args += ["--workers", str(workers)]
+        return args
+
+    def add_output_parameters(self, load_label="Load the results into the project"):
+        """Load the results, replace existing outputs, and the output folder."""
+        self.addParameter(QgsProcessingParameterBoolean(
+            self.LOAD, self.tr(load_label), defaultValue=True))
+        self.addParameter(QgsProcessingParameterBoolean(
+            self.OVERWRITE, self.tr("Replace existing outputs"), defaultValue=False))
+        self.addParameter(QgsProcessingParameterFolderDestination(
+            self.OUTPUT, self.tr("Output folder")))
+
 
 POINT_CLOUD_SUFFIXES = (".las", ".laz", ".ply")
 
@@ -136,15 +233,22 @@ def cloud_file(file_value, layer, label):
     return source
 
 
+ESTIMATION_HELP = (
+    "Maximum displacement: the largest displacement expected, in metres (empty: 10 m or "
+    "the configuration file's).\n"
+    "Co-registration error: the error of the epochs' registration (m, 1 sigma per axis; "
+    "empty: 0), added to every vector's uncertainty.\n"
+    "Configuration file: an optional TOML file (see dvf_geo.config).\n"
+    "Parallel workers: 0 runs the tiles one after the other; N runs them on a local "
+    "Dask cluster of N worker processes (large epochs, best as COPC files).")
+
+
 class EstimateAlgorithm(DvfGeoAlgorithm):
     SOURCE, TARGET = "SOURCE", "TARGET"
     SOURCE_LAYER, TARGET_LAYER = "SOURCE_LAYER", "TARGET_LAYER"
     SOURCE_IMAGES, SOURCE_CAMERAS = "SOURCE_IMAGES", "SOURCE_CAMERAS"
     TARGET_IMAGES, TARGET_CAMERAS = "TARGET_IMAGES", "TARGET_CAMERAS"
-    MODE, MAX_DISPLACEMENT, CONFIG = "MODE", "MAX_DISPLACEMENT", "CONFIG"
-    REPORT, LOAD, OVERWRITE, OUTPUT = "REPORT", "LOAD_LAYERS", "OVERWRITE", "OUTPUT"
-    WORKERS = "WORKERS"
-    MODES = ("auto", "fusion", "3d", "2d")
+    REPORT = "REPORT"
 
     def name(self):
         return "estimate"
@@ -162,11 +266,7 @@ class EstimateAlgorithm(DvfGeoAlgorithm):
             "COLMAP text model (cameras.txt, images.txt) of those images.\n"
             "Mode: auto (fusion when images are given, else 3d), fusion (point descriptors and "
             "image matches), 3d (point descriptors only) or 2d (image matches lifted to 3D).\n"
-            "Maximum displacement: the largest displacement expected, in metres (empty: 10 m or "
-            "the configuration file's).\n"
-            "Configuration file: an optional TOML file (see dvf_geo.config).\n"
-            "Parallel workers: 0 runs the tiles one after the other; N runs them on a local "
-            "Dask cluster of N worker processes (large epochs, best as COPC files).\n\n"
+            + ESTIMATION_HELP + "\n\n"
             "The output folder receives displacements.laz, displacements.gpkg (layers "
             "'displacements', 'arrows' and 'normal_distances'), run.json and, unless "
             "disabled, report.html. The GeoPackage layers are loaded with their styles; the "
@@ -188,25 +288,10 @@ class EstimateAlgorithm(DvfGeoAlgorithm):
                             (self.TARGET_CAMERAS, "Epoch 2 camera model folder (COLMAP text)")):
             self.addParameter(QgsProcessingParameterFile(
                 name, self.tr(label), behavior=FOLDER_BEHAVIOR, optional=True))
-        self.addParameter(QgsProcessingParameterEnum(
-            self.MODE, self.tr("Mode"), options=list(self.MODES), defaultValue=0))
-        self.addParameter(QgsProcessingParameterNumber(
-            self.MAX_DISPLACEMENT, self.tr("Maximum displacement (m)"), type=NUMBER_DOUBLE,
-            optional=True, minValue=0.0))
-        self.addParameter(QgsProcessingParameterFile(
-            self.CONFIG, self.tr("Configuration file (TOML)"), behavior=FILE_BEHAVIOR,
-            fileFilter=self.tr("TOML (*.toml);;All files (*.*)"), optional=True))
-        self.addParameter(QgsProcessingParameterNumber(
-            self.WORKERS, self.tr("Parallel workers (0: none)"), type=NUMBER_INTEGER,
-            defaultValue=0, minValue=0))
+        self.add_estimation_parameters()
         self.addParameter(QgsProcessingParameterBoolean(
             self.REPORT, self.tr("Write the HTML report"), defaultValue=True))
-        self.addParameter(QgsProcessingParameterBoolean(
-            self.LOAD, self.tr("Load the results into the project"), defaultValue=True))
-        self.addParameter(QgsProcessingParameterBoolean(
-            self.OVERWRITE, self.tr("Replace existing outputs"), defaultValue=False))
-        self.addParameter(QgsProcessingParameterFolderDestination(
-            self.OUTPUT, self.tr("Output folder")))
+        self.add_output_parameters()
         self.addOutput(QgsProcessingOutputFile("DISPLACEMENTS_LAZ", self.tr("Displacements (LAZ)")))
         self.addOutput(QgsProcessingOutputFile("DISPLACEMENTS_GPKG", self.tr("Displacements (GeoPackage)")))
         self.addOutput(QgsProcessingOutputFile("RUN_JSON", self.tr("Run information (run.json)")))
@@ -219,24 +304,14 @@ class EstimateAlgorithm(DvfGeoAlgorithm):
                   for f, lay, label in ((self.SOURCE, self.SOURCE_LAYER, "Epoch 1"),
                                         (self.TARGET, self.TARGET_LAYER, "Epoch 2"))]
         args = ["run", "--source", clouds[0], "--target", clouds[1], "--out", out]
-        mode = self.MODES[self.parameterAsEnum(parameters, self.MODE, context)]
-        if mode != "auto":
-            args += ["--mode", mode]
+        args += self.estimation_args(parameters, context)
         for name, flag in ((self.SOURCE_IMAGES, "--source-images"),
                            (self.SOURCE_CAMERAS, "--source-cameras"),
                            (self.TARGET_IMAGES, "--target-images"),
-                           (self.TARGET_CAMERAS, "--target-cameras"),
-                           (self.CONFIG, "--config")):
+                           (self.TARGET_CAMERAS, "--target-cameras")):
             value = self._optional_path(parameters, name, context)
             if value:
                 args += [flag, value]
-        if parameters.get(self.MAX_DISPLACEMENT) not in (None, ""):
-            value = self.parameterAsDouble(parameters, self.MAX_DISPLACEMENT, context)
-            if value > 0:
-                args += ["--max-displacement", repr(value)]
-        workers = self.parameterAsInt(parameters, self.WORKERS, context)
-        if workers > 0:
-            args += ["--workers", str(workers)]
         overwrite = self.parameterAsBoolean(parameters, self.OVERWRITE, context)
         if overwrite:
             args.append("--overwrite")
@@ -268,7 +343,6 @@ class EstimateAlgorithm(DvfGeoAlgorithm):
 
 class CompareAlgorithm(DvfGeoAlgorithm):
     DVF, STATIONS, RADIUS, COLUMNS, STATIONS_CRS = "DVF", "STATIONS", "RADIUS", "COLUMNS", "STATIONS_CRS"
-    LOAD, OVERWRITE, OUTPUT = "LOAD_LAYERS", "OVERWRITE", "OUTPUT"
 
     def name(self):
         return "compare"
@@ -302,12 +376,7 @@ class CompareAlgorithm(DvfGeoAlgorithm):
             self.COLUMNS, self.tr("Column names (FIELD=HEADER,...)"), optional=True))
         self.addParameter(QgsProcessingParameterCrs(
             self.STATIONS_CRS, self.tr("Stations CRS (if not the field's)"), optional=True))
-        self.addParameter(QgsProcessingParameterBoolean(
-            self.LOAD, self.tr("Load the stations layer into the project"), defaultValue=True))
-        self.addParameter(QgsProcessingParameterBoolean(
-            self.OVERWRITE, self.tr("Replace existing outputs"), defaultValue=False))
-        self.addParameter(QgsProcessingParameterFolderDestination(
-            self.OUTPUT, self.tr("Output folder")))
+        self.add_output_parameters("Load the stations layer into the project")
         self.addOutput(QgsProcessingOutputFile("STATIONS_CSV", self.tr("Stations table (CSV)")))
         self.addOutput(QgsProcessingOutputFile("STATIONS_GPKG", self.tr("Stations (GeoPackage)")))
         self.addOutput(QgsProcessingOutputFile("COMPARE_JSON", self.tr("Summary (compare.json)")))
@@ -433,4 +502,106 @@ class SimulateAlgorithm(DvfGeoAlgorithm):
                 "TARGET_CAMERAS": str(o / "cameras" / "target")}
 
 
-ALGORITHMS = (EstimateAlgorithm, CompareAlgorithm, PdalPipelineAlgorithm, SimulateAlgorithm)
+class SeriesAlgorithm(DvfGeoAlgorithm):
+    MANIFEST, FILES, DATES = "MANIFEST", "FILES", "DATES"
+    EPOCHS, TRAJECTORIES, REPORT = "EPOCHS", "TRAJECTORIES", "REPORT"
+
+    def name(self):
+        return "series"
+
+    def displayName(self):
+        return self.tr("Displacement time series")
+
+    def shortHelpString(self):
+        return self.tr(
+            "Estimates the displacement history of three or more epochs (runs dvfgeo series): "
+            "the reference epoch E0 to every later epoch and each epoch to the next, adjusted "
+            "per point into cumulative displacements, velocities and a closure test.\n\n"
+            "Epochs: either a manifest (epochs.csv with the header file,datetime and optionally "
+            "images,cameras folders; one row per epoch, ISO 8601 date-times, paths relative to "
+            "the manifest's folder) or the point cloud files (LAS, LAZ, COPC or PLY), in date "
+            "order, with optional dates (comma-separated ISO 8601 date-times, one per file; "
+            "empty: one day apart, velocities per epoch step). Give one of the two.\n"
+            "Mode: auto (fusion for the pairs whose epochs both have images, else 3d), fusion, "
+            "3d or 2d.\n"
+            + ESTIMATION_HELP + "\n\n"
+            "The output folder receives series.laz, series.gpkg, report.html and series.json "
+            "(finished pairs in pairs/ are not recomputed when the same series runs again). "
+            "The GeoPackage's 'epochs' layer (one point per thinned point and epoch) is loaded "
+            "time-enabled on its epoch_time field: play it with the Temporal Controller. The "
+            "'trajectories' layer holds each point's path through the epochs.")
+
+    def initAlgorithm(self, config=None):
+        self.addParameter(QgsProcessingParameterFile(
+            self.MANIFEST, self.tr("Manifest (epochs.csv: file,datetime[,images,cameras])"),
+            behavior=FILE_BEHAVIOR, fileFilter=self.tr("CSV (*.csv *.txt);;All files (*.*)"),
+            optional=True))
+        self.addParameter(QgsProcessingParameterMultipleLayers(
+            self.FILES, self.tr("Point cloud files, in date order (if no manifest is given)"),
+            layerType=TYPE_FILE, optional=True))
+        self.addParameter(QgsProcessingParameterString(
+            self.DATES, self.tr("Dates of the files (D0,D1,..., ISO 8601; empty: one day apart)"),
+            optional=True))
+        self.add_estimation_parameters()
+        self.add_output_parameters()
+        self.addOutput(QgsProcessingOutputVectorLayer(self.EPOCHS, self.tr("Epochs (time-enabled)")))
+        self.addOutput(QgsProcessingOutputVectorLayer(self.TRAJECTORIES, self.tr("Trajectories")))
+        self.addOutput(QgsProcessingOutputHtml(self.REPORT, self.tr("Report")))
+
+    def epoch_args(self, parameters, context):
+        """``--manifest FILE`` or the files (and ``--dates``); exactly one of the two."""
+        manifest = self._optional_path(parameters, self.MANIFEST, context)
+        files = [f for f in (self.parameterAsFileList(parameters, self.FILES, context) or [])
+                 if f and f.strip()]
+        dates = self._optional_path(parameters, self.DATES, context)
+        if manifest and files:
+            raise QgsProcessingException(
+                "Give the epochs as a manifest or as point cloud files, not both")
+        if not manifest and not files:
+            raise QgsProcessingException(
+                "Give the epochs: a manifest (epochs.csv) or the point cloud files")
+        if manifest:
+            if dates:
+                raise QgsProcessingException(
+                    "The dates go with the point cloud files; a manifest has its own date-times")
+            return ["--manifest", manifest]
+        return files + (["--dates", dates] if dates else [])
+
+    def checkParameterValues(self, parameters, context):
+        try:
+            self.epoch_args(parameters, context)
+        except QgsProcessingException as e:
+            return False, str(e)
+        return super().checkParameterValues(parameters, context)
+
+    def processAlgorithm(self, parameters, context, feedback):
+        out = self.parameterAsString(parameters, self.OUTPUT, context)
+        args = (["series"] + self.epoch_args(parameters, context) + ["--out", out]
+                + self.estimation_args(parameters, context))
+        if self.parameterAsBoolean(parameters, self.OVERWRITE, context):
+            args.append("--overwrite")
+        run_dvfgeo(args, feedback)
+        outdir = Path(out)
+        gpkg = str(outdir / "series.gpkg")
+        results = {self.OUTPUT: out, self.EPOCHS: None, self.TRAJECTORIES: None,
+                   self.REPORT: str(outdir / "report.html")}
+        if self.parameterAsBoolean(parameters, self.LOAD, context):
+            epochs = load_vector(context, feedback, gpkg, "epochs", "dvf-geo series epochs",
+                                 "series_epochs.qml", self.EPOCHS,
+                                 TimeInstantsPostProcessor.create("epoch_time"))
+            if epochs is not None:
+                set_time_instants(epochs, "epoch_time")
+                results[self.EPOCHS] = epochs.id()
+            lines = load_vector(context, feedback, gpkg, "trajectories",
+                                "dvf-geo series trajectories", "series_trajectories.qml",
+                                self.TRAJECTORIES)
+            if lines is not None:
+                results[self.TRAJECTORIES] = lines.id()
+        else:
+            results[self.EPOCHS] = f"{gpkg}|layername=epochs"
+            results[self.TRAJECTORIES] = f"{gpkg}|layername=trajectories"
+        return results
+
+
+ALGORITHMS = (EstimateAlgorithm, CompareAlgorithm, PdalPipelineAlgorithm, SimulateAlgorithm,
+              SeriesAlgorithm)

@@ -106,7 +106,8 @@ def test_metadata_complete():
     assert general["qgisMinimumVersion"] == "3.22"
     assert general["hasProcessingProvider"] == "yes"
     assert (PLUGIN_DIR / general["icon"]).is_file()
-    for qml in ("displacements.qml", "arrows.qml", "normal_distances.qml"):
+    for qml in ("displacements.qml", "arrows.qml", "normal_distances.qml",
+                "series_epochs.qml", "series_trajectories.qml"):
         assert (PLUGIN_DIR / "styles" / qml).is_file()
 
 
@@ -119,7 +120,8 @@ def test_provider_registered(plugin):
     provider = QgsApplication.processingRegistry().providerById("dvfgeo")
     assert provider is not None and provider.name() == "dvf-geo"
     ids = {a.id() for a in provider.algorithms()}
-    assert ids == {"dvfgeo:estimate", "dvfgeo:compare", "dvfgeo:pdalpipeline", "dvfgeo:simulate"}
+    assert ids == {"dvfgeo:estimate", "dvfgeo:compare", "dvfgeo:pdalpipeline", "dvfgeo:simulate",
+                   "dvfgeo:series"}
     for alg in provider.algorithms():
         assert len(alg.shortHelpString()) > 50, alg.id()
 
@@ -304,7 +306,7 @@ def test_plugin_zip_installs(tmp_path):
             "p = dvf_geo_qgis.classFactory(None); "
             "from dvf_geo_qgis.provider import DvfGeoProvider; "
             "from dvf_geo_qgis.algorithms import ALGORITHMS, style_path; "
-            "assert DvfGeoProvider().id() == 'dvfgeo' and len(ALGORITHMS) == 4; "
+            "assert DvfGeoProvider().id() == 'dvfgeo' and len(ALGORITHMS) == 5; "
             "assert style_path('arrows.qml').startswith(sys.argv[1]); print('ok')")
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
     res = subprocess.run([sys.executable, "-c", code, str(tmp_path / "plugins")], check=False,
@@ -334,3 +336,183 @@ def test_point_cloud_inputs_from_files_or_layers(plugin, scene, tmp_path):
     with pytest.raises(QgsProcessingException, match="give a point cloud file or a point"):
         processing.run("dvfgeo:estimate", {"TARGET": scene["TARGET"], "MODE": 2,
                                            "REPORT": False, "OUTPUT": str(tmp_path / "o")})
+
+
+# --- the time series algorithm ---
+
+SERIES_DATES = "2026-01-01,2026-02-01,2026-03-01"
+# three epochs: the tiny simulated scene's two, and the second shifted by a few centimetres
+MAKE_EPOCHS = """
+import sys
+from pathlib import Path
+sys.path.insert(0, sys.argv[2])
+from conftest import TINY
+from dvf_geo.io import read_points, write_points
+from dvf_geo.simulate import Preset, simulate
+out = Path(sys.argv[1])
+simulate(out, Preset(**TINY), seed=5, images=False)
+cloud = read_points(out / "target.laz")
+cloud.xyz = cloud.xyz + [0.03, -0.02, 0.01]
+write_points(out / "third.laz", cloud)
+"""
+
+
+@pytest.fixture(scope="session")
+def epochs(tmp_path_factory):
+    """Three epoch files (built by the engine's Python, which QGIS's has not)."""
+    import subprocess
+    out = tmp_path_factory.mktemp("series") / "epochs"
+    subprocess.run([str(REPO / ".venv" / "bin" / "python"), "-c", MAKE_EPOCHS, str(out),
+                    str(REPO / "tests")], check=True, capture_output=True, timeout=300)
+    files = [str(out / name) for name in ("source.laz", "target.laz", "third.laz")]
+    manifest = out / "epochs.csv"
+    manifest.write_text("file,datetime\n" + "".join(
+        f"{Path(f).name},{d}\n" for f, d in zip(files, SERIES_DATES.split(","))))
+    return files, str(manifest)
+
+
+def test_series_parameters(plugin):
+    alg = QgsApplication.processingRegistry().algorithmById("dvfgeo:series")
+    assert alg is not None and alg.displayName() == "Displacement time series"
+    names = {p.name() for p in alg.parameterDefinitions()}
+    assert {"MANIFEST", "FILES", "DATES", "MODE", "MAX_DISPLACEMENT", "REGISTRATION_ERROR",
+            "CONFIG", "WORKERS", "LOAD_LAYERS", "OVERWRITE", "OUTPUT"} <= names
+    assert {o.name() for o in alg.outputDefinitions()} >= {"OUTPUT", "EPOCHS", "TRAJECTORIES",
+                                                           "REPORT"}
+    # the estimate options are the same definitions in both algorithms
+    estimate = QgsApplication.processingRegistry().algorithmById("dvfgeo:estimate")
+    for name in ("MODE", "MAX_DISPLACEMENT", "REGISTRATION_ERROR", "CONFIG", "WORKERS"):
+        assert alg.parameterDefinition(name).toVariantMap() == \
+            estimate.parameterDefinition(name).toVariantMap(), name
+
+
+def test_series_epoch_arguments(plugin, epochs):
+    from dvf_geo_qgis.algorithms import SeriesAlgorithm
+    files, manifest = epochs
+    alg, context = SeriesAlgorithm(), QgsProcessingContext()
+    alg.initAlgorithm()
+    assert alg.epoch_args({"MANIFEST": manifest}, context) == ["--manifest", manifest]
+    assert alg.epoch_args({"FILES": files, "DATES": SERIES_DATES}, context) == \
+        files + ["--dates", SERIES_DATES]
+    assert alg.epoch_args({"FILES": files}, context) == files
+    params = {"MODE": 2, "MAX_DISPLACEMENT": 3.0, "REGISTRATION_ERROR": 0.005, "WORKERS": 2}
+    assert alg.estimation_args(params, context) == [
+        "--mode", "3d", "--max-displacement", "3.0", "--registration-error", "0.005",
+        "--workers", "2"]
+
+
+@pytest.mark.parametrize("params, message", [
+    ("both", "not both"), ("neither", "Give the epochs"), ("manifest+dates", "dates go with")])
+def test_series_needs_manifest_or_files(plugin, epochs, tmp_path, params, message):
+    files, manifest = epochs
+    given = {"both": {"MANIFEST": manifest, "FILES": files},
+             "neither": {},
+             "manifest+dates": {"MANIFEST": manifest, "DATES": SERIES_DATES}}[params]
+    with pytest.raises(QgsProcessingException, match=message):
+        processing.run("dvfgeo:series", dict(given, OUTPUT=str(tmp_path / "o")))
+    assert not (tmp_path / "o" / "series.gpkg").exists()
+
+
+def test_series_end_to_end(plugin, epochs, tmp_path):
+    """A 3-epoch series run as the dialog runs it (the outputs loaded into the project), with a
+    default point style in the Processing options: that style replaces a layer's temporal
+    properties, so the epochs layer is time-enabled only if the plugin sets them again."""
+    from processing.core.ProcessingConfig import ProcessingConfig
+    from qgis.core import QgsVectorLayerTemporalProperties
+    files, _ = epochs
+    plain = QgsVectorLayer("Point?crs=EPSG:32632", "plain", "memory")
+    plain_qml = tmp_path / "plain_point.qml"
+    plain.saveNamedStyle(str(plain_qml))
+    old_style = ProcessingConfig.getSetting(ProcessingConfig.VECTOR_POINT_STYLE)
+    ProcessingConfig.setSettingValue(ProcessingConfig.VECTOR_POINT_STYLE, str(plain_qml))
+    out = tmp_path / "series"
+    context = QgsProcessingContext()
+    context.setProject(QgsProject.instance())
+    feedback = Recorder()
+    try:
+        result = processing.runAndLoadResults("dvfgeo:series", {
+            "FILES": files, "DATES": SERIES_DATES, "MODE": 2, "OUTPUT": str(out)},
+            context=context, feedback=feedback)
+    finally:
+        ProcessingConfig.setSettingValue(ProcessingConfig.VECTOR_POINT_STYLE, old_style or "")
+    for name in ("series.gpkg", "series.laz", "report.html", "series.json"):
+        assert (out / name).is_file(), name
+    assert result["REPORT"] == str(out / "report.html")
+    assert feedback.progress_values and max(feedback.progress_values) == pytest.approx(100.0)
+    project = QgsProject.instance()
+    layer = project.mapLayer(result["EPOCHS"])
+    lines = project.mapLayer(result["TRAJECTORIES"])
+    try:
+        assert layer is not None and layer.isValid()
+        assert "layername=epochs" in layer.source()
+        assert layer.featureCount() > 0
+        props = layer.temporalProperties()
+        assert props.isActive()
+        assert props.mode() == QgsVectorLayerTemporalProperties.ModeFeatureDateTimeInstantFromField
+        assert props.startField() == "epoch_time"
+        assert lines is not None and lines.isValid() and lines.featureCount() > 0
+        assert "layername=trajectories" in lines.source()
+    finally:
+        project.removeMapLayers([i for i in (result["EPOCHS"], result["TRAJECTORIES"]) if i])
+
+
+def test_series_style_is_time_enabled(plugin, epochs, tmp_path):
+    """series_epochs.qml alone makes a layer time-enabled and colours it by magnitude."""
+    from dvf_geo_qgis.algorithms import style_path
+    layer = QgsVectorLayer("Point?crs=EPSG:32632&field=epoch_time:datetime&field=magnitude:double"
+                           "&field=significant:integer", "e", "memory")
+    message, ok = layer.loadNamedStyle(style_path("series_epochs.qml"))
+    assert ok, message
+    props = layer.temporalProperties()
+    assert props.isActive() and props.startField() == "epoch_time"
+    assert layer.renderer().type() == "graduatedSymbol"
+    assert layer.renderer().classAttribute() == "magnitude"
+
+
+
+def test_series_dialog_takes_files(plugin, epochs):
+    """In the real dialog, the files parameter's "Add File(s)…" takes arbitrary LAZ files
+    (no point cloud layers needed: Debian's QGIS 3.22 cannot make them)."""
+    from processing.gui.AlgorithmDialog import AlgorithmDialog
+    from qgis.PyQt.QtCore import QTimer
+    from qgis.PyQt.QtWidgets import (
+        QApplication,
+        QDialogButtonBox,
+        QFileDialog,
+        QLineEdit,
+        QPushButton,
+        QToolButton,
+        QWidget,
+    )
+    files, _ = epochs
+    alg = QgsApplication.processingRegistry().createAlgorithmById("dvfgeo:series")
+    dialog = AlgorithmDialog(alg, False, plugin.stub_iface.mainWindow())
+    dialog.show()
+    try:
+        dialog.mainWidget().wrappers["FILES"].wrappedWidget().findChild(QToolButton).click()
+        QApplication.processEvents()
+        panel = next(w for w in dialog.findChildren(QWidget)
+                     if w.metaObject().className() == "QgsProcessingMultipleInputPanelWidget")
+        buttons = {b.text(): b for b in panel.findChildren(QPushButton)}
+
+        def pick_files():
+            shown = [w for w in QApplication.topLevelWidgets()
+                     if isinstance(w, QFileDialog) and w.isVisible()]
+            if not shown:                      # not shown yet: look again
+                QTimer.singleShot(100, pick_files)
+                return
+            chooser = shown[0]
+            chooser.setDirectory(str(Path(files[0]).parent))
+            chooser.findChild(QLineEdit, "fileNameEdit").setText(
+                " ".join(f'"{Path(f).name}"' for f in files))
+            chooser.findChild(QDialogButtonBox).button(QDialogButtonBox.Open).click()
+
+        QTimer.singleShot(100, pick_files)
+        next(b for t, b in buttons.items() if t.startswith("Add File")).click()  # modal
+        buttons["OK"].click()
+        QApplication.processEvents()
+        params = dialog.createProcessingParameters()
+        assert list(params["FILES"]) == files
+        assert alg.checkParameterValues(params, QgsProcessingContext()) == (True, "")
+    finally:
+        dialog.reject()
