@@ -93,6 +93,31 @@ class _Workers(click.ParamType):
         return n
 
 
+def execution_options(f):
+    """``--workers``, ``--scheduler``, ``--memory``, ``--worker-memory``: where the tiles run."""
+    @click.option("--workers", type=_Workers(), default=None,
+                  help="Run the tile pairs on a local Dask cluster of N worker processes "
+                  "('auto': one per core). Default: in this process.")
+    @click.option("--scheduler", metavar="ADDRESS",
+                  help="Run the tile pairs on an existing Dask cluster (e.g. "
+                  "tcp://host:8786); its workers need dvf-geo, the inputs and OUT on shared "
+                  "storage.")
+    @click.option("--memory", default="auto", show_default=True, metavar="SIZE",
+                  help="Memory budget of the run, all processes together (e.g. 8GB; auto: "
+                  "75 % of the machine's). Each tile's need is estimated first: fewer "
+                  "workers run where the budget holds fewer, and a tile that needs more "
+                  "stops the run before any work.")
+    @click.option("--worker-memory", default="auto", show_default=True, metavar="SIZE",
+                  help="Memory limit of each local worker (e.g. 4GB; auto: the budget / "
+                  "workers).")
+    @wraps(f)
+    def wrapper(*args, workers, scheduler, **kwargs):
+        if workers is not None and scheduler is not None:
+            raise click.UsageError("give --workers or --scheduler, not both")
+        return f(*args, workers=workers, scheduler=scheduler, **kwargs)
+    return wrapper
+
+
 # ---------------------------------------------------------------- the group
 
 
@@ -247,20 +272,7 @@ def compare(dvf, stations, out, radius, columns, stations_crs, station_radius, o
               "per uniform tile).")
 @click.option("--config", "config_path", type=click.Path(dir_okay=False),
               help="TOML configuration file (see dvf_geo.config).")
-@click.option("--workers", type=_Workers(), default=None,
-              help="Run the tile pairs on a local Dask cluster of N worker processes "
-              "('auto': one per core). Default: in this process.")
-@click.option("--scheduler", metavar="ADDRESS",
-              help="Run the tile pairs on an existing Dask cluster (e.g. tcp://host:8786); "
-              "its workers need dvf-geo, the inputs and OUT on shared storage.")
-@click.option("--memory", default="auto", show_default=True, metavar="SIZE",
-              help="Memory budget of the run, all processes together (e.g. 8GB; auto: 75 % "
-              "of the machine's). Each tile's need is estimated first: fewer workers run "
-              "where the budget holds fewer, and a tile that needs more stops the run "
-              "before any work.")
-@click.option("--worker-memory", default="auto", show_default=True, metavar="SIZE",
-              help="Memory limit of each local worker (e.g. 4GB; auto: the budget / "
-              "workers).")
+@execution_options
 @click.option("--copc", is_flag=True, help="Also write displacements.copc.laz, a COPC copy "
               "of the field (streamed from displacements.laz).")
 @click.option("--check", type=click.Choice(["backward"]), default=None,
@@ -283,8 +295,6 @@ def run(source, target, out, mode, source_images, source_cameras, target_images,
     from .config import load_config
     from .workflow.run import run as _run
 
-    if workers is not None and scheduler is not None:
-        raise click.UsageError("give --workers or --scheduler, not both")
     cfg = load_config(config_path, max_displacement=max_displacement, mode=mode,
                       registration_error=registration_error, check=check)
     info = _run(source, target, out, cfg, method, overwrite, progress, progress.log,
@@ -293,6 +303,53 @@ def run(source, target, out, mode, source_images, source_cameras, target_images,
     if not quiet:
         click.echo(json.dumps({k: info[k] for k in ("method", "mode", "counts", "coverage")}
                               | {"total_s": info["timings_s"]["total"]}))
+
+
+@main.command()
+@click.argument("epochs", nargs=-1, type=click.Path(dir_okay=False))
+@click.option("--manifest", type=click.Path(dir_okay=False),
+              help="epochs.csv: file,datetime[,images,cameras], one row per epoch (instead "
+              "of EPOCHS).")
+@click.option("--dates", metavar="D0,D1,...",
+              help="ISO 8601 date-times of EPOCHS (default: one day apart; velocities per "
+              "epoch step).")
+@click.option("--out", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--mode", type=click.Choice(["fusion", "3d", "2d"]), default=None,
+              help="As in run (default: fusion for pairs whose epochs both have images).")
+@click.option("--config", "config_path", type=click.Path(dir_okay=False),
+              help="TOML configuration file (see dvf_geo.config), used by every pair.")
+@execution_options
+@max_displacement_option
+@registration_error_option
+@overwrite_option
+@progress_options
+def series(epochs, manifest, dates, out, mode, config_path, workers, scheduler, memory,
+           worker_memory, max_displacement, registration_error, overwrite, progress, quiet):
+    """Estimate the displacement history of EPOCHS (in date order; E0 the reference).
+
+    Runs E0 to every later epoch and each epoch to the next (OUT/pairs/, each resumable:
+    finished pairs are not recomputed), then adjusts every point's cumulative
+    displacement, velocity and acceleration and tests the closure of direct against
+    chained estimates (series.laz, series.gpkg, report.html, series.json).
+    """
+    from .config import load_config
+    from .workflow.series import series as _series
+    from .workflow.series_inputs import read_manifest, series_from_args
+
+    if bool(manifest) == bool(epochs):
+        raise click.UsageError("give the epochs' files or --manifest, not both or neither")
+    if manifest and dates:
+        raise click.UsageError("--dates goes with EPOCHS; a manifest has its own date-times")
+    spec = read_manifest(manifest) if manifest else series_from_args(list(epochs), dates)
+    cfg = load_config(config_path, max_displacement=max_displacement, mode=mode,
+                      registration_error=registration_error)
+    info = _series(spec, out, cfg, overwrite, progress, progress.log, workers, scheduler,
+                   worker_memory, memory)
+    if not quiet:
+        click.echo(json.dumps({"epochs": len(info["epochs"]),
+                               "pairs_computed": info["pairs_computed"],
+                               "closure": info["counts"]["closure"],
+                               "total_s": info["timings_s"]["total"]}))
 
 
 @main.command()

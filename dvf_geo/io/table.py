@@ -22,6 +22,7 @@ import math
 import os
 import re
 from dataclasses import dataclass
+from datetime import datetime, timezone
 from pathlib import Path
 
 from ..errors import InputError
@@ -124,3 +125,18 @@ def read_table(path: str | os.PathLike, what: str = "table") -> Table:
         decimal = "," if comma else "."
     return Table(path, rows[0][1], [r for _, r in rows[1:]], [n for n, _ in rows[1:]],
                  separator, decimal, encoding.replace("-sig", ""))
+
+
+def iso(t: datetime) -> str:
+    """A UTC date-time as ISO 8601 with a trailing Z."""
+    return t.astimezone(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def parse_time(text: str, where: str | os.PathLike | None = None) -> datetime:
+    """An ISO 8601 date or date-time, as UTC (no time zone: UTC)."""
+    try:
+        t = datetime.fromisoformat(text.strip())
+    except ValueError:
+        raise InputError(f"{text.strip()!r} is not an ISO 8601 date-time "
+                         "(e.g. 2026-03-01T10:00:00Z)", where) from None
+    return t.replace(tzinfo=timezone.utc) if t.tzinfo is None else t.astimezone(timezone.utc)

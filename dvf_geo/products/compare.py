@@ -27,6 +27,7 @@ import math
 import os
 from collections import Counter
 from dataclasses import dataclass, replace
+from datetime import datetime
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -35,12 +36,14 @@ import numpy as np
 from ..atomic import atomic_path, prepare_out_dir, write_json
 from ..dimensions import COVARIANCE_NAMES, full_covariance, mahalanobis, within_95
 from ..errors import InputError
-from ..io.table import Table, read_table
+from ..io.table import Table, iso, parse_time, read_table
 from ..progress import silent
+from .compare_series import is_series, plot_stations, series_table
 from .gis import write_layers
-from .laz import read_dvf
+from ..io import read_points
+from .laz import dvf_arrays
 
-PRODUCTS = ("stations.csv", "stations.gpkg", "compare.json")
+PRODUCTS = ("stations.csv", "stations.gpkg", "stations.png", "compare.json")
 FIELDS = ("name", "x", "y", "z", "dx", "dy", "dz")
 #: Optional columns: the 1σ of the measured displacement (m).
 SIGMA = ("sx", "sy", "sz")
@@ -61,6 +64,14 @@ class Stations:
     d: np.ndarray                #: (S, 3) measured displacements (m)
     extra: dict[str, np.ndarray]  #: other columns (float where all are numbers, else str)
     sigma: np.ndarray | None = None  #: (S, 3) 1σ of ``d`` (m), from sx, sy, sz
+    times: list[datetime] | None = None  #: (S,) UTC date-times (a series' stations CSV)
+
+    def subset(self, keep: np.ndarray) -> "Stations":
+        """The stations (rows) at the indices ``keep``."""
+        return replace(self, names=[self.names[i] for i in keep], xyz=self.xyz[keep],
+                       d=self.d[keep], extra={k: v[keep] for k, v in self.extra.items()},
+                       sigma=None if self.sigma is None else self.sigma[keep],
+                       times=None if self.times is None else [self.times[i] for i in keep])
 
 
 def _pairs(items: Iterable[str], what: str) -> list[tuple[str, str]]:
@@ -115,7 +126,8 @@ def _number(table: Table, text: str, line: int, name: str, column: str) -> float
 def read_stations(path: str | os.PathLike, columns: dict[str, str] | None = None) -> Stations:
     """Read a stations CSV: a header with ``name,x,y,z,dx,dy,dz`` (or the names ``columns``
     maps them to) and any other columns, as spreadsheets save it (separator, decimal mark
-    and encoding detected: :mod:`dvf_geo.io.table`).
+    and encoding detected: :mod:`dvf_geo.io.table`). With a ``datetime`` column (ISO 8601)
+    the file holds a series: one row per station and epoch, ``dx,dy,dz`` cumulative.
 
     Raises
     ------
@@ -134,7 +146,9 @@ def read_stations(path: str | os.PathLike, columns: dict[str, str] | None = None
         raise InputError(f"missing column(s) {', '.join(missing)} (header: {', '.join(header)}; "
                          "map other names with --columns)", path)
     pos = {k: header.index(field[k]) for k in FIELDS}
-    names, lines, numbers, rows = [], [], [], []
+    tcol = (columns or {}).get("datetime", "datetime")
+    tpos = header.index(tcol) if tcol in header else None
+    names, lines, numbers, rows, times = [], [], [], [], []
     for line, row in zip(table.lines, table.rows):
         name = row[pos["name"]]
         if not name:
@@ -143,20 +157,25 @@ def read_stations(path: str | os.PathLike, columns: dict[str, str] | None = None
         names.append(name)
         lines.append(line)
         rows.append(row)
+        if tpos is not None:
+            times.append(parse_time(row[tpos], f"{path}: row {line}"))
     if not rows:
         raise InputError("no stations (only a header)", path)
-    dup = [n for n, c in Counter(names).items() if c > 1]
+    keys = list(zip(names, map(iso, times))) if tpos is not None else names
+    dup = [n for n, c in Counter(keys).items() if c > 1]
     if dup:
-        where = [f"{n} (rows {', '.join(str(ln) for ln, m in zip(lines, names) if m == n)})"
-                 for n in dup]
-        raise InputError(f"duplicate station name(s): {'; '.join(where)}", path)
+        where = [f"{n if tpos is None else ' at '.join(n)} (rows "
+                 f"{', '.join(str(ln) for ln, m in zip(lines, keys) if m == n)})" for n in dup]
+        raise InputError(f"duplicate station {'name' if tpos is None else 'and date-time'}"
+                         f"(s): {'; '.join(where)}", path)
     values = np.array(numbers, dtype=np.float64)
     sigma, spos = _sigma(table, rows, lines, names, columns)
     extra = {h: np.array([r[i] for r in rows], dtype=object) for i, h in enumerate(header)
-             if i not in pos.values() and i not in spos}
+             if i not in pos.values() and i not in spos and i != tpos}
     parsed = {h: np.array([table.number(x) for x in v]) for h, v in extra.items()}
     extra = {h: parsed[h] if np.isfinite(parsed[h]).all() else v for h, v in extra.items()}
-    return Stations(path, names, values[:, :3], values[:, 3:], extra, sigma)
+    return Stations(path, names, values[:, :3], values[:, 3:], extra, sigma,
+                    times if tpos is not None else None)
 
 
 def _sigma(table: Table, rows: list[list[str]], lines: list[int], names: list[str],
@@ -409,7 +428,7 @@ def compare(dvf: str | os.PathLike | Iterable[str | os.PathLike], stations: str 
     tables, crs = [], None
     for k, (path, name) in enumerate(zip(paths, names)):
         progress("compare", k / len(paths))
-        cloud, d, level = read_dvf(path)
+        cloud = read_points(path)
         if k == 0:
             crs = cloud.crs
             if source_crs is not None:
@@ -418,10 +437,20 @@ def compare(dvf: str | os.PathLike | Iterable[str | os.PathLike], stations: str 
                 st = reproject(st, source_crs, crs)
         elif (cloud.crs is None) != (crs is None) or (crs is not None and cloud.crs != crs):
             raise InputError(f"CRS differs from that of {paths[0]}", path)
-        cov = full_covariance(np.column_stack([cloud.dims[n] for n in COVARIANCE_NAMES])) \
-            if all(n in cloud.dims for n in COVARIANCE_NAMES) else None
-        table = {"run": np.array([name] * len(st.names), dtype=object),
-                 **station_table(st, cloud.xyz, d, level, radii, cov)}
+        if is_series(cloud):
+            if len(paths) > 1:
+                raise InputError("a series' field is compared alone (one --dvf)", path)
+            table, by_epoch = series_table(
+                st, path, cloud, radii,
+                lambda sub, e, lev, r, c: station_table(sub, cloud.xyz, e, lev, r, c))
+            table = {"run": np.array([name] * len(table["name"]), dtype=object), **table}
+        else:
+            d, level = dvf_arrays(cloud, path)
+            cov = full_covariance(np.column_stack([cloud.dims[n] for n in COVARIANCE_NAMES])) \
+                if all(n in cloud.dims for n in COVARIANCE_NAMES) else None
+            table = {"run": np.array([name] * len(st.names), dtype=object),
+                     **station_table(st, cloud.xyz, d, level, radii, cov)}
+            by_epoch = None
         if np.all(table["status"] == "outside_cloud"):
             log(f"{path}: no station lies within its radius of any point; are the stations "
                 "in the cloud's CRS (see --stations-crs)?")
@@ -433,10 +462,16 @@ def compare(dvf: str | os.PathLike | Iterable[str | os.PathLike], stations: str 
               "definitions": DEFINITIONS,
               "summary": summarise(table),
               "by_run": {n: summarise(t) for n, t in zip(names, tables)},
+              **({"by_epoch": {k: summarise(t) for k, t in by_epoch.items()}}
+                 if by_epoch is not None else {}),
               "rows": _rows(table)}
     out = prepare_out_dir(out, PRODUCTS, overwrite)
     _write_csv(out / "stations.csv", report["rows"])
     _write_gpkg(out / "stations.gpkg", table, crs)
+    if by_epoch is not None and any(r["epoch"] > 0 for r in report["rows"]):
+        with atomic_path(out / "stations.png", ".tmp.png") as tmp:
+            plot_stations(report["rows"], tmp)
+        report["plot"] = "stations.png"
     write_json(out / "compare.json", report)
     progress("done", 1.0)
     return report
@@ -452,6 +487,8 @@ _TABLE = [("run", "run"), ("station", "name"), ("status", "status"),
 def format_table(report: dict) -> str:
     """The comparison as a fixed-width text table (metres), with median and max rows."""
     cols = _TABLE if len(report["runs"]) > 1 else _TABLE[1:]
+    if report["rows"] and "epoch" in report["rows"][0]:        # a series: per epoch
+        cols = [cols[0], ("epoch", "epoch"), ("date", "datetime"), *cols[1:]]
 
     def fmt(v) -> str:
         return "-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v)

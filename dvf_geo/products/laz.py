@@ -46,6 +46,11 @@ def read_dvf(path: str | os.PathLike) -> tuple[PointCloud, np.ndarray, np.ndarra
         The file is unreadable or lacks the contract's dimensions.
     """
     cloud = read_points(path)
+    return (cloud, *dvf_arrays(cloud, path))
+
+
+def dvf_arrays(cloud: PointCloud, path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """The (N, 3) vectors and (N,) levels of a displacement file's ``cloud``."""
     missing = [k for k in ("DisplacementX", "DisplacementY", "DisplacementZ")
                if k not in cloud.dims]
     if missing:
@@ -55,4 +60,4 @@ def read_dvf(path: str | os.PathLike) -> tuple[PointCloud, np.ndarray, np.ndarra
     level = cloud.dims.get("DVFLevel")
     if level is None:
         level = np.where(np.isfinite(d).all(axis=1), 1, 0)
-    return cloud, d, np.asarray(level, dtype=np.uint8)
+    return d, np.asarray(level, dtype=np.uint8)

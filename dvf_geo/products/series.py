@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..dimensions import DETERMINED_LIMIT, significance
+from ..dimensions import COVARIANCE_NAMES, DETERMINED_LIMIT, packed_covariance, significance
 from ..io import PointCloud, write_points
 from .gis import grid_pick, grid_size_for, write_layers
 
@@ -79,7 +79,7 @@ def _vector(x: np.ndarray, cov: np.ndarray, given: np.ndarray | None = None
     """A vector where ``given`` (default: where all three directions are determined), with
     its rank, LoD95 and significance over the determined directions."""
     rank, lod, sig = significance(x, cov)
-    given = (rank == 3) if given is None else given & (rank > 0)
+    given = (rank == 3) if given is None else given
     return {"d": np.where(given[:, None], x, np.nan), "rank": rank,
             "lod": np.where(given, lod, np.nan), "sig": np.where(given, sig, 0).astype(np.uint8)}
 
@@ -110,6 +110,10 @@ def series_dimensions(field: SeriesField) -> tuple[dict, dict]:
         put(f"E{i}Rank", e["rank"], np.uint8, f"E{i} determined directions")
         put(f"E{i}NormalDistance", e["nd"], np.float32, f"E{i} along the E0 normal (m)")
         put(f"E{i}NormalLoD95", e["nlod"], np.float32, f"E{i} normal LoD95 (m)")
+        cov = packed_covariance(field.traj.cov[:, i - 1])
+        for k, name in enumerate(COVARIANCE_NAMES):
+            put(f"E{i}{name[3:]}", np.where(np.isfinite(e["d"]).all(1), cov[:, k], np.nan),
+                np.float64, f"E{i} covariance {name[-2:].lower()} (m2)")
     unit = "yr" if field.unit == "year" else "step"
     for name in ("velocity", "acceleration"):
         r = field.rate(name)

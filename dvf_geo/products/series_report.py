@@ -147,6 +147,7 @@ def write_series_report(path: str | os.PathLike, field: SeriesField, info: dict,
     closure = [["points tested", c["tested"]], ["failed at 95 %", c["failed"]],
                ["passed (share)", c["passed_share"]],
                ["shared-epoch share ρ (estimated)", info["shared_share"]],
+               ["variance factor s² of the pairs (estimated)", info["variance_factor"]],
                ["velocity vectors", counts["velocity"]["vectors"]],
                ["significant velocities", counts["velocity"]["significant"]]]
     sig = field.epoch(field.n)["sig"] > 0

@@ -31,8 +31,9 @@ from ..timing import Timer
 from .records import versions
 from .run import PRODUCTS as PAIR_PRODUCTS
 from .run import run
-from .series_inputs import Epoch, Series, iso
-from .trajectories import adjust, estimate_share, fill_free, observation, series_pairs
+from ..io.table import iso
+from .series_inputs import Epoch, Series
+from .trajectories import adjust, estimate_components, fill_free, observation, series_pairs
 
 PRODUCTS = ("series.laz", "series.gpkg", "report.html", "series.json")
 #: A consecutive pair's field is looked up within this many of its epoch's mean resolutions.
@@ -55,7 +56,7 @@ def _stamp(path: Path | None) -> list:
 
 def _pair_key(a: Epoch, b: Epoch, cfg: RunConfig) -> str:
     parts = [_stamp(e.file) + _stamp(e.images) + _stamp(e.cameras) for e in (a, b)]
-    text = json.dumps([parts, cfg.to_dict()], sort_keys=True, default=str)
+    text = json.dumps([parts, cfg.to_dict(), __version__], sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -68,9 +69,10 @@ def _pair_config(a: Epoch, b: Epoch, cfg: RunConfig, log) -> tuple[RunConfig, bo
     return cfg, images
 
 
-def run_pair(epochs: tuple[Epoch, ...], a: int, b: int, out: Path, cfg: RunConfig,
-             overwrite: bool, log, progress, **execution) -> dict:
-    """Run (or reuse) the pair (a, b) into ``out/pairs/E{a}-E{b}``; its record."""
+def run_pair(epochs: tuple[Epoch, ...], a: int, b: int, out: Path, cfg: RunConfig, log,
+             progress, **execution) -> dict:
+    """Run the pair (a, b) into ``out/pairs/E{a}-E{b}``, or reuse it where it finished with
+    the same inputs, configuration and dvf-geo version; its record."""
     ea, eb = epochs[a], epochs[b]
     pcfg, images = _pair_config(ea, eb, cfg, log)
     folder = out / "pairs" / pair_name(a, b)
@@ -82,7 +84,7 @@ def run_pair(epochs: tuple[Epoch, ...], a: int, b: int, out: Path, cfg: RunConfi
     except (OSError, ValueError, KeyError, TypeError):
         same = False
     rec = {"pair": [a, b], "name": pair_name(a, b), "folder": str(folder.relative_to(out))}
-    if done and same and not overwrite:
+    if done and same:
         info = json.loads((folder / "run.json").read_text())
         return rec | {"status": "reused", "total_s": info["timings_s"]["total"],
                       "mean_resolution_m": info["mean_resolution_m"], "mode": info["mode"]}
@@ -94,7 +96,7 @@ def run_pair(epochs: tuple[Epoch, ...], a: int, b: int, out: Path, cfg: RunConfi
                           "target": str(eb.file)})
     img = {} if not images else {"source_images": ea.images, "source_cameras": ea.cameras,
                                  "target_images": eb.images, "target_cameras": eb.cameras}
-    info = run(ea.file, eb.file, folder, pcfg, overwrite=overwrite or (done and not same),
+    info = run(ea.file, eb.file, folder, pcfg, overwrite=done and not same,
                progress=progress, log=log, **img, **execution)
     return rec | {"status": "computed", "total_s": info["timings_s"]["total"],
                   "mean_resolution_m": info["mean_resolution_m"], "mode": info["mode"]}
@@ -191,14 +193,21 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
            memory: str = "auto") -> dict:
     """Estimate the displacement history of the epochs of ``spec`` into ``out``.
 
-    Returns the content of ``series.json``. ``workers``, ``scheduler``, ``worker_memory``
-    and ``memory`` are passed to each pair's run (its tiles run on Dask).
+    Returns the content of ``series.json``. ``overwrite`` replaces the series' products;
+    pairs are recomputed only where their inputs, configuration or dvf-geo version changed
+    (so an epoch appended to a series costs its two new pairs). ``workers``,
+    ``scheduler``, ``worker_memory`` and ``memory`` are passed to each pair's run (its tiles
+    run on Dask).
     """
     cfg = cfg or RunConfig()
     epochs, n = spec.epochs, len(spec.epochs) - 1
-    prepare_out_dir(out, PRODUCTS, overwrite, create=False)
+    finished = Path(out, "series.json").is_file()
+    prepare_out_dir(out, PRODUCTS if finished else (), overwrite, create=False)
     timer = Timer()
     with run_lock(out):
+        if not Path(out, "series.json").is_file():    # an unfinished series' leftovers
+            for p in PRODUCTS:
+                Path(out, p).unlink(missing_ok=True)
         out = prepare_out_dir(out, PRODUCTS, overwrite, keep=True)
         order = [(0, 1)] + [p for i in range(2, n + 1) for p in ((0, i), (i - 1, i))]
         records = {}
@@ -208,16 +217,16 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
             for k, (a, b) in enumerate(order):
                 sub = (lambda s, f, k=k: progress(f"pair {pair_name(a, b)}: {s}",
                                                   0.9 * (k + f) / len(order)))
-                records[(a, b)] = run_pair(epochs, a, b, out, cfg, overwrite, log, sub,
-                                           **execution)
+                records[(a, b)] = run_pair(epochs, a, b, out, cfg, log, sub, **execution)
         progress("adjust", 0.9)
         with timer.stage("read_pairs"):
             cloud = read_points(epochs[0].file)
             pairs, d, cov, normal, direct, reached = observations(out, records, cloud.xyz, n)
         times = spec.times()
         with timer.stage("adjust"):
-            share = estimate_share(d, cov, pairs, times)
-            traj = fill_free(adjust(d, cov, pairs, times, share), direct)
+            share, factor = estimate_components(d, cov, pairs, times)
+            weak = records[(0, 1)]["mean_resolution_m"] ** 2
+            traj = fill_free(adjust(d, cov * factor, pairs, times, share), direct, weak)
         field = SeriesField(cloud, [e.time for e in epochs], traj, normal, spec.unit)
         progress("write", 0.95)
         with output_faults(out), staged_products(out, PRODUCTS, "series.json") as stage:
@@ -231,7 +240,8 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
                 "dated": spec.dated, "time_unit": spec.unit,
                 "pairs": [records[p] for p in order],
                 "pairs_computed": sum(r["status"] == "computed" for r in records.values()),
-                "shared_share": share, "consecutive_reached": reached,
+                "shared_share": share, "variance_factor": factor,
+                "consecutive_reached": reached,
                 "counts": counts, "gpkg": gpkg, "timings_s": timer.to_dict(),
                 "reference": {"file": str(epochs[0].file), "datetime": iso(epochs[0].time),
                               "points": len(cloud)},

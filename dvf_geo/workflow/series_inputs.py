@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.stream import EpochFile
-from ..io.table import read_table
+from ..io.table import iso, parse_time, read_table
 
 #: Seconds per (Julian) year: velocities are given per year.
 YEAR_S = 365.25 * 86400.0
@@ -64,21 +64,6 @@ class Series:
         t0 = self.epochs[0].time
         s = np.array([(e.time - t0).total_seconds() for e in self.epochs])
         return s / (YEAR_S if self.dated else UNDATED_STEP.total_seconds())
-
-
-def iso(t: datetime) -> str:
-    """A UTC date-time as ISO 8601 with a trailing Z."""
-    return t.astimezone(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
-
-
-def parse_time(text: str, where: str | os.PathLike | None = None) -> datetime:
-    """An ISO 8601 date or date-time, as UTC (no time zone: UTC)."""
-    try:
-        t = datetime.fromisoformat(text.strip())
-    except ValueError:
-        raise InputError(f"{text.strip()!r} is not an ISO 8601 date-time "
-                         "(e.g. 2026-03-01T10:00:00Z)", where) from None
-    return t.replace(tzinfo=timezone.utc) if t.tzinfo is None else t.astimezone(timezone.utc)
 
 
 def _folder(text: str, base: Path, where) -> Path | None:

@@ -10,8 +10,8 @@ Pairs that share an epoch share that epoch's scan, so their errors correlate. Ea
 error is modelled as Σ^{1/2}(√(ρ/2)(s_a z_a + s_b z_b) + √(1-ρ) z_ab), z_e a standard normal
 vector per epoch, z_ab one per pair, s = -1 for the pair's first epoch and +1 for its second:
 the pair's covariance stays Σ and two pairs sharing epoch e get the cross-covariance
-s s ρ/2 Σ_p^{1/2} Σ_q^{1/2}. The share ρ is estimated from the closures themselves (a variance
-component estimate, :func:`estimate_share`). Only the determined directions of each pair
+s s ρ/2 Σ_p^{1/2} Σ_q^{1/2}. The share ρ and a variance factor s² of the pairs' covariances are
+estimated from the closures themselves (variance components, :func:`estimate_components`). Only the determined directions of each pair
 (variance below :data:`DETERMINED_LIMIT`) enter: in each pair's eigenbasis the whitened
 cross-covariance is s s ρ/2 V_pᵀV_q, whatever the variances.
 """
@@ -82,20 +82,28 @@ class Trajectories:
         return fails(self.chi2, self.dof)
 
 
-def fill_free(traj: Trajectories, direct: np.ndarray) -> Trajectories:
+def fill_free(traj: Trajectories, direct: np.ndarray, weak: float) -> Trajectories:
     """Give a vector wherever all its directions are determined or the direct pair gave
-    one: the directions the adjustment leaves free take the direct vector's components
-    (their variance stays free), so the series never has fewer vectors than its pairs."""
-    lam, V = np.linalg.eigh(np.where(np.isfinite(traj.cov), traj.cov, 0.0))
-    free = (lam >= DETERMINED_LIMIT) | ~np.isfinite(traj.cov).all((-1, -2))[..., None]
+    one, so the series never has fewer vectors than its pairs.
+
+    Where the direct pair gave a vector, the directions the adjustment determines only
+    weakly (variance ``weak`` or more, e.g. the square of the scan resolution: the angle
+    between two pairs' planes fixes them, not the data) or not at all take the direct
+    vector's components and stay free (FREE_VARIANCE)."""
+    finite = np.isfinite(traj.cov).all((-1, -2))
+    lam, V = np.linalg.eigh(np.where(finite[..., None, None], traj.cov, 0.0))
     has = np.isfinite(direct).all(-1)
-    fallback = np.where(has[..., None], direct, 0.0)
-    # replace the free components: x + V_free V_freeᵀ (direct - x)
-    diff = np.einsum("nkij,nkj->nki", np.einsum("nkia,nka,nkja->nkij", V, free, V),
-                     fallback - np.nan_to_num(traj.x))
-    x = np.where(has[..., None], np.nan_to_num(traj.x) + diff, traj.x)
-    full = ~free.any(-1)
-    traj.x, traj.vector = x, full | has
+    free = ~finite[..., None] | (lam >= np.where(has, min(weak, DETERMINED_LIMIT),
+                                                 DETERMINED_LIMIT)[..., None])
+    proj = np.einsum("nkia,nka,nkja->nkij", V, free, V)        # onto the free directions
+    x = np.nan_to_num(traj.x)
+    x = np.where(has[..., None], x + np.einsum("nkij,nkj->nki", proj, np.where(
+        has[..., None], direct, 0.0) - x), traj.x)
+    swap = has & free.any(-1) & finite
+    lam = np.where(free, FREE_VARIANCE, lam)
+    cov = np.where(swap[..., None, None], np.einsum("nkia,nka,nkja->nkij", V, lam, V),
+                   traj.cov)
+    traj.x, traj.cov, traj.vector = x, cov, ~free.any(-1) | has
     return traj
 
 
@@ -138,24 +146,27 @@ def _sharing(pairs: list[tuple[int, int]]) -> np.ndarray:
     return S
 
 
-def _solve(normal: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pseudo-inverse solution, covariance (free directions get FREE_VARIANCE) and the
-    number of determined directions of batched normal equations."""
+def _solve(normal: np.ndarray, rhs: np.ndarray):
+    """Pseudo-inverse solution, covariance (free directions get FREE_VARIANCE), the number
+    of determined directions and the log-determinant over them, of batched normal
+    equations."""
     mu, W = np.linalg.eigh(normal)
     det = mu > 1.0 / DETERMINED_LIMIT
     inv = np.where(det, 1.0 / np.where(det, mu, 1.0), 0.0)
     sol = np.einsum("nij,nj,nkj,nk->ni", W, inv, W, rhs)
     cov = np.einsum("nij,nj,nkj->nik", W, np.where(det, inv, FREE_VARIANCE), W)
-    return sol, cov, det.sum(1)
+    return sol, cov, det.sum(1), np.where(det, np.log(np.where(det, mu, 1.0)), 0.0).sum(1)
 
 
 def _fit(At: np.ndarray, yt: np.ndarray, H: np.ndarray | None):
     """GLS fit of whitened design ``At`` (N, M, U) times ``H`` (U, k) to ``yt``: solution,
-    covariance, residual χ² and the number of determined parameters."""
+    covariance, residual χ², the number of determined parameters and the log-determinant
+    of the normal matrix over them."""
     A = At if H is None else At @ H
-    sol, cov, rank = _solve(np.einsum("nmi,nmj->nij", A, A), np.einsum("nmi,nm->ni", A, yt))
+    sol, cov, rank, logdet = _solve(np.einsum("nmi,nmj->nij", A, A),
+                                    np.einsum("nmi,nm->ni", A, yt))
     res = yt - np.einsum("nmi,ni->nm", A, sol)
-    return sol, cov, np.einsum("nm,nm->n", res, res), rank
+    return sol, cov, np.einsum("nm,nm->n", res, res), rank, logdet
 
 
 def _adjust_chunk(d, cov, pairs, n, times, share, with_rates=True):
@@ -173,9 +184,10 @@ def _adjust_chunk(d, cov, pairs, n, times, share, with_rates=True):
     G = np.linalg.cholesky(R)
     At = np.linalg.solve(G, A)
     yt = np.linalg.solve(G, yv[..., None])[..., 0]
-    x, cx, t2, rank = _fit(At, yt, None)
+    x, cx, t2, rank, logdet = _fit(At, yt, None)
     dof = np.maximum(detv.sum(1) - rank, 0)
-    out = {"x": x.reshape(N, n, 3), "cov_full": cx, "chi2": t2, "dof": dof}
+    out = {"x": x.reshape(N, n, 3), "cov_full": cx, "chi2": t2, "dof": dof,
+           "logdet": 2 * np.log(np.diagonal(G, axis1=1, axis2=2)).sum(1) + logdet}
     if with_rates:
         tau = np.asarray(times[1:], np.float64) - times[0]
         eye = np.eye(3)
@@ -185,7 +197,7 @@ def _adjust_chunk(d, cov, pairs, n, times, share, with_rates=True):
                 out[name] = np.full((N, 3), np.nan)
                 out[name + "_cov"] = np.full((N, 3, 3), np.nan)
                 continue
-            sol, c, t, r = _fit(At, yt, H)
+            sol, c, t, r, _ = _fit(At, yt, H)
             # the model's misfit (a slide that accelerates is not linear) widens the rate's
             # uncertainty: a posteriori variance factor where it exceeds 1
             f = np.maximum(1.0, t / np.maximum(detv.sum(1) - r, 1))
@@ -227,33 +239,48 @@ def adjust(d: np.ndarray, cov: np.ndarray, pairs: list[tuple[int, int]], times: 
     return Trajectories(x, cx, v, cv, a, ca, t2, dof, share)
 
 
-def estimate_share(d: np.ndarray, cov: np.ndarray, pairs: list[tuple[int, int]],
-                   times: np.ndarray, sample: int = 5_000, seed: int = 0) -> float:
-    """ρ from the closures: the share at which the median of the closure tests' p-values is
-    one half (their χ² distribution's median), found by bisection in [0, MAX_SHARE].
+def _median_factor(stat: np.ndarray, dof: np.ndarray) -> float:
+    """The variance factor at which the median p-value of the χ² statistics is one half
+    (bisection on its log: the median falls as the factor grows)."""
+    lo, hi = -12.0, 12.0
+    for _ in range(40):
+        mid = (lo + hi) / 2
+        p = np.median(chi2.cdf(stat / np.exp(mid), dof))
+        lo, hi = (mid, hi) if p > 0.5 else (lo, mid)
+    return float(np.exp((lo + hi) / 2))
 
-    A robust variance component estimate: points whose closure truly fails do not move the
-    median. 0 when nothing can be closed (two epochs) or the closures are already wider
-    than independent pairs explain.
+
+def estimate_components(d: np.ndarray, cov: np.ndarray, pairs: list[tuple[int, int]],
+                        times: np.ndarray, sample: int = 20_000, seed: int = 0
+                        ) -> tuple[float, float]:
+    """The shared share ρ and the variance factor s² of the pairs' covariances, from the
+    closures of a random sample of points (variance components).
+
+    ρ maximises a robust restricted likelihood of the closures: for each ρ on a grid, with
+    the factor at which the tests' median p-value is one half,
+    -½ Σ (dof log s² + log|R_ρ| + log|AᵀR_ρ⁻¹A| + min(χ²/s², χ²_dof,0.99)) (the cap keeps
+    gross errors from steering it). s² then makes 95 % of the closure tests pass: the pairs'
+    95 % regions are scaled to what the closures show (their errors are heavy-tailed, so a
+    factor fitted to the bulk would leave the tails over-confident). (0, 1) where nothing
+    can be closed (two epochs).
     """
     n = len(times) - 1
     if n < 2 or not len(d):
-        return 0.0
+        return 0.0, 1.0
     rng = np.random.default_rng(seed)
     idx = rng.choice(len(d), min(sample, len(d)), replace=False)
     d, cov = d[idx], cov[idx]
-
-    def median_p(rho: float) -> float:          # grows with ρ
+    best = (-np.inf, 0.0, None)
+    for rho in np.linspace(0.0, MAX_SHARE, 10):
         o = _adjust_chunk(d, cov, pairs, n, times, rho, with_rates=False)
         ok = o["dof"] > 0
-        return float(np.median(chi2.cdf(o["chi2"][ok], o["dof"][ok]))) if ok.any() else 1.0
-
-    if median_p(0.0) >= 0.5:
-        return 0.0
-    if median_p(MAX_SHARE) <= 0.5:
-        return float(MAX_SHARE)
-    lo, hi = 0.0, MAX_SHARE
-    for _ in range(7):                          # to 0.007
-        mid = (lo + hi) / 2
-        lo, hi = (mid, hi) if median_p(mid) < 0.5 else (lo, mid)
-    return (lo + hi) / 2
+        if not ok.any():
+            return 0.0, 1.0
+        t, k = o["chi2"][ok], o["dof"][ok]
+        s2 = _median_factor(t, k)
+        ll = -0.5 * np.sum(k * np.log(s2) + o["logdet"][ok]
+                           + np.minimum(t / s2, chi2.ppf(0.99, k)))
+        if ll > best[0]:
+            best = (ll, float(rho), (t, k))
+    t, k = best[2]
+    return best[1], float(np.quantile(t / chi2.ppf(0.95, k), 0.95))

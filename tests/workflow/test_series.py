@@ -1,0 +1,155 @@
+"""End to end: ``dvfgeo series`` on a tiny simulated 4-epoch series; resume; bad input."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from conftest import TINY
+
+from dvf_geo.cli import main
+from dvf_geo.dimensions import within_95
+from dvf_geo.errors import InputError, OutputExistsError
+from dvf_geo.io import read_points, write_points
+from dvf_geo.products.compare import compare
+from dvf_geo.products.laz import read_dvf
+from dvf_geo.simulate import Preset, simulate
+from dvf_geo.workflow.series import series
+from dvf_geo.workflow.series_inputs import read_manifest, series_from_args
+
+N_EPOCHS = 4
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    out = tmp_path_factory.mktemp("series") / "scene"
+    simulate(out, Preset(**TINY), seed=7, images=False, n_epochs=N_EPOCHS)
+    return out
+
+
+@pytest.fixture(scope="module")
+def done(scene, tmp_path_factory):
+    out = tmp_path_factory.mktemp("series_run") / "s"
+    info = series(read_manifest(scene / "epochs.csv"), out, log=lambda m: None)
+    return out, info
+
+
+def _cumulative(cloud, i):
+    d = np.column_stack([cloud.dims[f"E{i}Displacement{c}"] for c in "XYZ"]).astype(float)
+    cov = np.empty((len(d), 3, 3))
+    for k, (a, b) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
+        name = f"E{i}Cov{'XYZ'[a]}{'XYZ'[b]}"
+        cov[:, a, b] = cov[:, b, a] = cloud.dims[name]
+    return d, cov
+
+
+def test_products_and_their_dimensions(done, scene):
+    out, info = done
+    for name in ("series.laz", "series.gpkg", "series.json", "report.html"):
+        assert (out / name).is_file()
+    assert [p["name"] for p in info["pairs"]] == ["E0-E1", "E0-E2", "E1-E2", "E0-E3", "E2-E3"]
+    assert all((out / p["folder"] / "run.json").is_file() for p in info["pairs"])
+    assert info["time_unit"] == "year" and info["dated"]
+    cloud = read_points(out / "series.laz")
+    ref = read_points(scene / "epochs" / "E0.laz")
+    assert len(cloud) == len(ref) and np.array_equal(cloud.xyz, ref.xyz)
+    for i in range(1, N_EPOCHS):
+        for k in ("DisplacementX", "DisplacementY", "DisplacementZ", "LoD95", "Significant"):
+            assert f"E{i}{k}" in cloud.dims
+    for k in ("VelocityX", "VelocityY", "VelocityZ", "VelocityLoD95", "AccelerationX",
+              "DVFClosure"):
+        assert k in cloud.dims
+    assert np.isfinite(cloud.dims["AccelerationX"]).any()        # 3 later epochs
+    c = info["counts"]["closure"]
+    assert c["tested"] > 0.5 * len(cloud) and c["passed_share"] > 0.85
+    assert 0.0 <= info["shared_share"] <= 0.9
+
+
+def test_cumulative_field_is_as_accurate_as_the_direct_pair(done, scene):
+    out, _ = done
+    cloud = read_points(out / "series.laz")
+    res = json.loads((out / "pairs/E0-E3/run.json").read_text())["mean_resolution_m"]
+    _, truth, _ = read_dvf(scene / "truth" / f"E{N_EPOCHS - 1}.laz")
+    _, direct, _ = read_dvf(out / "pairs/E0-E3/displacements.laz")
+    d, cov = _cumulative(cloud, N_EPOCHS - 1)
+    has = np.isfinite(truth).all(1)
+    accurate = (np.linalg.norm(d - truth, axis=1) <= res)[has].mean()
+    direct_accurate = (np.linalg.norm(direct - truth, axis=1) <= res)[has].mean()
+    assert accurate >= direct_accurate - 0.01
+    ok = has & np.isfinite(d).all(1)
+    assert ok.mean() >= (has & np.isfinite(direct).all(1)).mean() - 1e-9
+    assert within_95(d[ok] - truth[ok], cov[ok]).mean() > 0.8
+    # nothing moves in the first interval: E1 is not significant where the truth is ~0
+    _, truth1, _ = read_dvf(scene / "truth" / "E1.laz")
+    still = np.isfinite(truth1).all(1) & (np.linalg.norm(truth1, axis=1) < 1e-9)
+    assert still.mean() > 0.9 and cloud.dims["E1Significant"][still].mean() < 0.2
+
+
+def test_resume_recomputes_nothing_finished(done, scene, tmp_path):
+    out, info = done
+    copy = tmp_path / "s"
+    shutil.copytree(out, copy)
+    for name in ("series.json", "series.laz"):
+        (copy / name).unlink()
+    (copy / "pairs/E2-E3/run.json").unlink()            # killed during the last pair
+    again = series(read_manifest(scene / "epochs.csv"), copy, log=lambda m: None)
+    status = {p["name"]: p["status"] for p in again["pairs"]}
+    assert status.pop("E2-E3") == "computed" and set(status.values()) == {"reused"}
+    with pytest.raises(OutputExistsError):
+        series(read_manifest(scene / "epochs.csv"), copy, log=lambda m: None)
+    # an epoch fewer: the folder's pairs are all reused, the products replaced
+    short = series_from_args([str(scene / f"epochs/E{k}.laz") for k in range(3)], None)
+    info3 = series(short, copy, overwrite=True, log=lambda m: None)
+    assert info3["pairs_computed"] == 0 and info3["time_unit"] == "epoch step"
+
+
+def test_dated_stations_are_compared_per_epoch(done, scene, tmp_path):
+    out, _ = done
+    report = compare(out / "series.laz", scene / "stations.csv", tmp_path / "c",
+                     log=lambda m: None)
+    rows = report["rows"]
+    assert {r["epoch"] for r in rows} == set(range(1, N_EPOCHS))
+    assert (tmp_path / "c" / "stations.png").is_file() and set(report["by_epoch"]) == {
+        f"E{k}" for k in range(1, N_EPOCHS)}
+    assert sum(r["status"] == "ok" for r in rows) > 0.5 * len(rows)
+
+
+def test_cli_series_and_bad_input(scene, tmp_path):
+    runner = CliRunner()
+    files = [str(scene / f"epochs/E{k}.laz") for k in range(3)]
+    r = runner.invoke(main, ["series", *files, "--out", str(tmp_path / "x"),
+                             "--dates", "2026-01-01,2026-01-01,2026-02-01"])
+    assert r.exit_code == 1 and "duplicate date-time" in r.output and "\n" == r.output[-1]
+    r = runner.invoke(main, ["series", *files, "--out", str(tmp_path / "x"),
+                             "--dates", "2026-03-01,2026-01-01,2026-02-01"])
+    assert r.exit_code == 1 and "not in date order" in r.output
+    r = runner.invoke(main, ["series", files[0], str(tmp_path / "none.laz"), "--out",
+                             str(tmp_path / "x")])
+    assert r.exit_code == 1 and "none.laz" in r.output
+    r = runner.invoke(main, ["series", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2
+    assert not (tmp_path / "x").exists()
+    manifest = tmp_path / "m.csv"
+    manifest.write_text(f"file,datetime\n{files[0]},2026-01-01\n{tmp_path}/gone.laz,2026-02-01\n")
+    with pytest.raises(InputError, match="gone.laz"):
+        read_manifest(manifest)
+    manifest.write_text(f"file,datetime\n{files[0]},2026-01-01\n{files[1]},yesterday\n")
+    with pytest.raises(InputError, match="row 3.*ISO 8601"):
+        read_manifest(manifest)
+    manifest.write_text(f"file,when\n{files[0]},2026-01-01\n")
+    with pytest.raises(InputError, match="lacks datetime"):
+        read_manifest(manifest)
+    other = read_points(files[1])
+    from pyproj import CRS
+
+    other.crs = CRS.from_epsg(32632)
+    write_points(tmp_path / "utm.laz", other)
+    with pytest.raises(InputError, match="different CRS"):
+        series_from_args([files[0], str(tmp_path / "utm.laz")], None)
+    manifest.write_text(f"file,datetime,images,cameras\n{files[0]},2026-01-01,{tmp_path},\n"
+                        f"{files[1]},2026-02-01,,\n")
+    with pytest.raises(InputError, match="both images and cameras"):
+        read_manifest(manifest)
