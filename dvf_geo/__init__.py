@@ -5,7 +5,8 @@ The public API, importable from here (the heavier parts load on first use):
 - point clouds: :class:`PointCloud`, :func:`read_points`, :func:`write_points`;
 - configuration: :class:`RunConfig`, :func:`load_config`;
 - the engine for one tile pair: :func:`estimate_tile` (a :class:`TileEstimate`);
-- the workflow: :func:`run` (``dvfgeo run``); the simulator is
+- the workflow: :func:`run` (``dvfgeo run``), :func:`series` (``dvfgeo series``, its epochs
+  from :func:`read_manifest` or :func:`series_from_args`); the simulator is
   :func:`dvf_geo.simulate.simulate` (``dvfgeo simulate``);
 - the products: :func:`read_dvf`, :func:`write_dvf`, :func:`write_gpkg`,
   :func:`write_report`, :func:`compare`, :func:`evaluate`;
@@ -25,7 +26,9 @@ __version__ = "0.1.0"
 #: Names loaded on first use, and the module that defines each.
 _LAZY = {
     "estimate_tile": "dvf_geo.engine", "TileEstimate": "dvf_geo.engine",
-    "run": "dvf_geo.workflow.run",
+    "run": "dvf_geo.workflow.run", "series": "dvf_geo.workflow.series",
+    "read_manifest": "dvf_geo.workflow.series_inputs",
+    "series_from_args": "dvf_geo.workflow.series_inputs",
     "read_dvf": "dvf_geo.products.laz", "write_dvf": "dvf_geo.products.laz",
     "write_gpkg": "dvf_geo.products.gis", "write_report": "dvf_geo.products.report",
     "compare": "dvf_geo.products.compare", "evaluate": "dvf_geo.products.evaluate",

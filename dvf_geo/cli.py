@@ -318,13 +318,17 @@ def run(source, target, out, mode, source_images, source_cameras, target_images,
               help="As in run (default: fusion for pairs whose epochs both have images).")
 @click.option("--config", "config_path", type=click.Path(dir_okay=False),
               help="TOML configuration file (see dvf_geo.config), used by every pair.")
+@click.option("--stations", type=click.Path(dir_okay=False),
+              help="Dated stations CSV (name,x,y,z,dx,dy,dz,datetime; dx.. cumulative since "
+              "E0): compared per epoch into OUT/compare and drawn in the report.")
 @execution_options
 @max_displacement_option
 @registration_error_option
 @overwrite_option
 @progress_options
-def series(epochs, manifest, dates, out, mode, config_path, workers, scheduler, memory,
-           worker_memory, max_displacement, registration_error, overwrite, progress, quiet):
+def series(epochs, manifest, dates, out, mode, config_path, stations, workers, scheduler,
+           memory, worker_memory, max_displacement, registration_error, overwrite, progress,
+           quiet):
     """Estimate the displacement history of EPOCHS (in date order; E0 the reference).
 
     Runs E0 to every later epoch and each epoch to the next (OUT/pairs/, each resumable:
@@ -344,7 +348,7 @@ def series(epochs, manifest, dates, out, mode, config_path, workers, scheduler, 
     cfg = load_config(config_path, max_displacement=max_displacement, mode=mode,
                       registration_error=registration_error)
     info = _series(spec, out, cfg, overwrite, progress, progress.log, workers, scheduler,
-                   worker_memory, memory)
+                   worker_memory, memory, stations)
     if not quiet:
         click.echo(json.dumps({"epochs": len(info["epochs"]),
                                "pairs_computed": info["pairs_computed"],

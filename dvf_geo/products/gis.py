@@ -129,9 +129,10 @@ def _round_sig(x: float, digits: int = 3) -> float:
 # ---------------------------------------------------------------- writing
 
 
-def _default_styles(layers) -> dict[str, str]:
-    """The shipped QGIS style of each layer that has one (none outside a source checkout)."""
-    files = {name: STYLES_DIR / f"{name}.qml" for name in layers}
+def default_styles(layers, prefix: str = "") -> dict[str, str]:
+    """The shipped QGIS style (``{prefix}{layer}.qml``) of each layer that has one (none
+    outside a source checkout)."""
+    files = {name: STYLES_DIR / f"{prefix}{name}.qml" for name in layers}
     return {name: f.read_text(encoding="utf-8") for name, f in files.items() if f.is_file()}
 
 
@@ -288,7 +289,7 @@ class FieldLayers:
             nxyz = joined(self.normals, 0)
             layers["normal_distances"] = _frame(shapely.points(nxyz) if len(nxyz) else [],
                                                 columns(self.normals), self.crs)
-        qml = _default_styles(layers) if styles else {}
+        qml = default_styles(layers) if styles else {}
         write_layers(path, layers, LAYER_TYPES, qml)
         return {"path": str(path), "points": len(pxyz), "estimated_points": self.estimated,
                 "voxel_size_m": float(np.median(self.voxels)) if self.voxels else None,

@@ -16,11 +16,11 @@ import numpy as np
 
 from ..dimensions import COVARIANCE_NAMES, DETERMINED_LIMIT, packed_covariance, significance
 from ..io import PointCloud, write_points
-from .gis import grid_pick, grid_size_for, write_layers
+from .gis import default_styles, grid_pick, grid_size_for, write_layers
 
 #: Most features of the time-enabled point layer (all epochs together) and of the
 #: trajectories layer.
-MAX_FEATURES, MAX_TRAJECTORIES = 400_000, 20_000
+MAX_FEATURES, MAX_TRAJECTORIES = 200_000, 20_000
 
 
 @dataclass
@@ -176,10 +176,11 @@ def write_series_gpkg(path: str | os.PathLike, field: SeriesField) -> dict:
     p = xyz[table["point"].to_numpy()]
     points = gpd.GeoDataFrame(table, geometry=shapely.points(p), crs=field.cloud.crs)
     lines = _trajectories(field, epochs, full)
-    write_layers(path, {"epochs": points, "trajectories": lines},
-                 {"epochs": "Point Z", "trajectories": "LineString Z"})
+    layers = {"epochs": points, "trajectories": lines}
+    styles = default_styles(layers, "series_")
+    write_layers(path, layers, {"epochs": "Point Z", "trajectories": "LineString Z"}, styles)
     return {"epoch_features": len(points), "points": len(keep),
-            "trajectories": len(lines)}
+            "trajectories": len(lines), "styles": sorted(styles)}
 
 
 def _trajectories(field: SeriesField, epochs: list[dict], full: np.ndarray):

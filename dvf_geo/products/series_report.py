@@ -99,7 +99,7 @@ def _time_plot(field: SeriesField, label: np.ndarray, names: list[str]) -> str:
 def _maps(field: SeriesField) -> str:
     xyz = field.cloud.xyz
     xy = xyz[:, :2] - xyz[:, :2].min(axis=0)
-    keep = thin_xy(xy, xyz[:, 2], 150_000)
+    keep = thin_xy(xy, xyz[:, 2], 60_000)
     last = np.linalg.norm(field.epoch(field.n)["d"], axis=1)
     vel = np.linalg.norm(field.rate("velocity")["d"], axis=1)
     fig, (ax, bx, cx) = _figure(3, 15.0, 4.8)
@@ -111,30 +111,27 @@ def _maps(field: SeriesField) -> str:
     return _figure_html(fig, "Maps in local coordinates (x0, y0: the minimum of E0).")
 
 
-def _station_plots(compare: dict) -> str:
-    """Each station's measured magnitude against the series' estimate over time."""
-    rows = [r for r in compare.get("rows", []) if r.get("datetime")]
-    if not rows:
-        return ""
-    names = sorted({r["name"] for r in rows})[:4]
-    fig, axes = _figure(len(names), 3.4 * len(names), 3.4)
-    for ax, name in zip(axes, names):
-        mine = sorted((r for r in rows if r["name"] == name), key=lambda r: r["datetime"])
-        t = [datetime.fromisoformat(r["datetime"].replace("Z", "+00:00")).replace(tzinfo=None)
-             for r in mine]
-        ax.plot(t, [r.get("ds") for r in mine], "ko-", label="station")
-        ax.plot(t, [r.get("nn_ds") for r in mine], "s--", label="nearest estimate")
-        ax.plot(t, [r.get("mean_ds") for r in mine], "^:", label="mean in radius")
-        ax.set(title=name, ylabel="m")
-        ax.tick_params(axis="x", labelrotation=45, labelsize=7)
-        ax.legend(fontsize=6)
-    return _figure_html(fig, "Stations: measured and estimated cumulative magnitude "
-                        "(the first four stations; all in the comparison's CSV).")
+def _stations(folder: Path) -> str:
+    """The comparison's per-epoch medians and its figure."""
+    report = json.loads((folder / "compare.json").read_text())
+    rows = [[k, v["stations"], v["status"]["ok"], v["nn"]["dev_vec"]["median"],
+             v["mean"]["dev_vec"]["median"], v["agree95"]["agree"], v["agree95"]["tested"]]
+            for k, v in report.get("by_epoch", {}).items()]
+    text = _table(rows, ["epoch", "stations", "ok", "median |e - d| nearest (m)",
+                         "median |e - d| mean (m)", "agree at 95 %", "tested"])
+    png = folder / "stations.png"
+    if png.is_file():
+        data = base64.b64encode(png.read_bytes()).decode("ascii")
+        text += (f'<figure><img alt="stations" src="data:image/png;base64,{data}">'
+                 "<figcaption>Stations: measured and estimated cumulative magnitude."
+                 "</figcaption></figure>")
+    return f"<p>Stations: {html.escape(str(report.get('stations')))}</p>" + text
 
 
 def write_series_report(path: str | os.PathLike, field: SeriesField, info: dict,
-                        compare: dict | None = None) -> Path:
-    """Write the series' HTML report to ``path`` (atomically)."""
+                        compare: Path | None = None) -> Path:
+    """Write the series' HTML report to ``path`` (atomically); ``compare``: the folder of
+    a comparison with dated stations (its figure and median deviations per epoch)."""
     e = html.escape
     counts = info["counts"]
     epoch_rows = [[ep["index"], Path(ep["file"]).name, ep["datetime"],
@@ -161,8 +158,8 @@ def write_series_report(path: str | os.PathLike, field: SeriesField, info: dict,
         ("Time series", _time_plot(field, label, names)),
         ("Maps", _maps(field)),
     ]
-    if compare:
-        sections.append(("Stations", _station_plots(compare)))
+    if compare is not None:
+        sections.append(("Stations", _stations(compare)))
     sections.append(("Configuration", f"<pre>{e(json.dumps(info['config'], indent=2))}</pre>"))
     when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     body = "".join(f"<h2>{e(h)}</h2>{s}" for h, s in sections)

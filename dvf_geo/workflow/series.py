@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import time
+import os
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +24,8 @@ from ..atomic import output_faults, prepare_out_dir, run_lock, staged_products, 
 from ..config import RunConfig
 from ..dimensions import COVARIANCE_NAMES, full_covariance
 from ..io import read_points
+from ..errors import InputError
+from ..products.compare import compare, read_stations
 from ..products.series import SeriesField, write_series_gpkg, write_series_laz
 from ..products.series_report import write_series_report
 from ..progress import silent
@@ -190,7 +192,7 @@ def _full(d: np.ndarray, cov: np.ndarray) -> np.ndarray:
 def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = False,
            progress=silent, log=print, workers: int | None = None,
            scheduler: str | None = None, worker_memory: str = "auto",
-           memory: str = "auto") -> dict:
+           memory: str = "auto", stations: str | os.PathLike | None = None) -> dict:
     """Estimate the displacement history of the epochs of ``spec`` into ``out``.
 
     Returns the content of ``series.json``. ``overwrite`` replaces the series' products;
@@ -201,6 +203,9 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
     """
     cfg = cfg or RunConfig()
     epochs, n = spec.epochs, len(spec.epochs) - 1
+    if stations is not None and read_stations(stations).times is None:
+        raise InputError("a series' stations CSV needs a datetime column (one row per "
+                         "station and epoch)", stations)
     finished = Path(out, "series.json").is_file()
     prepare_out_dir(out, PRODUCTS if finished else (), overwrite, create=False)
     timer = Timer()
@@ -250,5 +255,9 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
                 write_series_report(stage / "report.html", field, info)
             info["timings_s"] = timer.to_dict()
             write_json(stage / "series.json", info)
+        if stations is not None:
+            progress("stations", 0.98)
+            compare(out / "series.laz", stations, out / "compare", overwrite=True, log=log)
+            write_series_report(out / "report.html", field, info, out / "compare")
     progress("done", 1.0)
     return info

@@ -11,9 +11,10 @@ error is modelled as Σ^{1/2}(√(ρ/2)(s_a z_a + s_b z_b) + √(1-ρ) z_ab), z_
 vector per epoch, z_ab one per pair, s = -1 for the pair's first epoch and +1 for its second:
 the pair's covariance stays Σ and two pairs sharing epoch e get the cross-covariance
 s s ρ/2 Σ_p^{1/2} Σ_q^{1/2}. The share ρ and a variance factor s² of the pairs' covariances are
-estimated from the closures themselves (variance components, :func:`estimate_components`). Only the determined directions of each pair
-(variance below :data:`DETERMINED_LIMIT`) enter: in each pair's eigenbasis the whitened
-cross-covariance is s s ρ/2 V_pᵀV_q, whatever the variances.
+estimated from the closures themselves (variance components, :func:`estimate_components`).
+Only the determined directions of each pair (variance below :data:`DETERMINED_LIMIT`) enter:
+in each pair's eigenbasis the whitened cross-covariance is s s ρ/2 V_pᵀV_q, whatever the
+variances.
 """
 
 from __future__ import annotations
@@ -153,8 +154,9 @@ def _solve(normal: np.ndarray, rhs: np.ndarray):
     mu, W = np.linalg.eigh(normal)
     det = mu > 1.0 / DETERMINED_LIMIT
     inv = np.where(det, 1.0 / np.where(det, mu, 1.0), 0.0)
-    sol = np.einsum("nij,nj,nkj,nk->ni", W, inv, W, rhs)
-    cov = np.einsum("nij,nj,nkj->nik", W, np.where(det, inv, FREE_VARIANCE), W)
+    Wt = W.transpose(0, 2, 1)
+    sol = (W @ (inv[..., None] * (Wt @ rhs[..., None])))[..., 0]
+    cov = (W * np.where(det, inv, FREE_VARIANCE)[:, None, :]) @ Wt
     return sol, cov, det.sum(1), np.where(det, np.log(np.where(det, mu, 1.0)), 0.0).sum(1)
 
 
@@ -163,9 +165,9 @@ def _fit(At: np.ndarray, yt: np.ndarray, H: np.ndarray | None):
     covariance, residual χ², the number of determined parameters and the log-determinant
     of the normal matrix over them."""
     A = At if H is None else At @ H
-    sol, cov, rank, logdet = _solve(np.einsum("nmi,nmj->nij", A, A),
-                                    np.einsum("nmi,nm->ni", A, yt))
-    res = yt - np.einsum("nmi,ni->nm", A, sol)
+    At = A.transpose(0, 2, 1)
+    sol, cov, rank, logdet = _solve(At @ A, (At @ yt[..., None])[..., 0])
+    res = yt - (A @ sol[..., None])[..., 0]
     return sol, cov, np.einsum("nm,nm->n", res, res), rank, logdet
 
 
@@ -177,7 +179,8 @@ def _adjust_chunk(d, cov, pairs, n, times, share, with_rates=True):
     B = _design(pairs, n)
     A = np.einsum("nmij,nmj,mk->nmjki", V, inv, B).reshape(N, 3 * m, 3 * n)
     yv = y.reshape(N, 3 * m)
-    R = np.einsum("pq,npij,nqik->npjqk", _sharing(pairs) * share / 2, V, V)
+    VtV = V.transpose(0, 1, 3, 2)[:, :, None] @ V[:, None]           # (N, m, m, 3, 3)
+    R = (VtV * (_sharing(pairs) * share / 2)[None, :, :, None, None]).transpose(0, 1, 3, 2, 4)
     detv = det.reshape(N, 3 * m)
     R = R.reshape(N, 3 * m, 3 * m) * (detv[:, :, None] & detv[:, None, :])
     R[:, np.arange(3 * m), np.arange(3 * m)] = 1.0
@@ -251,7 +254,7 @@ def _median_factor(stat: np.ndarray, dof: np.ndarray) -> float:
 
 
 def estimate_components(d: np.ndarray, cov: np.ndarray, pairs: list[tuple[int, int]],
-                        times: np.ndarray, sample: int = 20_000, seed: int = 0
+                        times: np.ndarray, sample: int = 10_000, seed: int = 0
                         ) -> tuple[float, float]:
     """The shared share ρ and the variance factor s² of the pairs' covariances, from the
     closures of a random sample of points (variance components).
@@ -271,7 +274,7 @@ def estimate_components(d: np.ndarray, cov: np.ndarray, pairs: list[tuple[int, i
     idx = rng.choice(len(d), min(sample, len(d)), replace=False)
     d, cov = d[idx], cov[idx]
     best = (-np.inf, 0.0, None)
-    for rho in np.linspace(0.0, MAX_SHARE, 10):
+    for rho in np.linspace(0.0, MAX_SHARE, 7):
         o = _adjust_chunk(d, cov, pairs, n, times, rho, with_rates=False)
         ok = o["dof"] > 0
         if not ok.any():

@@ -108,6 +108,15 @@ def test_resume_recomputes_nothing_finished(done, scene, tmp_path):
 
 def test_dated_stations_are_compared_per_epoch(done, scene, tmp_path):
     out, _ = done
+    copy = tmp_path / "s"
+    shutil.copytree(out, copy)
+    with pytest.raises(InputError, match="datetime column"):
+        series(read_manifest(scene / "epochs.csv"), copy, overwrite=True,
+               stations=_undated(scene, tmp_path))
+    info = series(read_manifest(scene / "epochs.csv"), copy, overwrite=True,
+                  stations=scene / "stations.csv", log=lambda m: None)
+    assert info["pairs_computed"] == 0 and (copy / "compare" / "compare.json").is_file()
+    assert "Stations" in (copy / "report.html").read_text()
     report = compare(out / "series.laz", scene / "stations.csv", tmp_path / "c",
                      log=lambda m: None)
     rows = report["rows"]
@@ -115,6 +124,15 @@ def test_dated_stations_are_compared_per_epoch(done, scene, tmp_path):
     assert (tmp_path / "c" / "stations.png").is_file() and set(report["by_epoch"]) == {
         f"E{k}" for k in range(1, N_EPOCHS)}
     assert sum(r["status"] == "ok" for r in rows) > 0.5 * len(rows)
+
+
+def _undated(scene, tmp_path):
+    lines = (scene / "stations.csv").read_text().splitlines()
+    head = lines[0].split(",")
+    k = head.index("datetime")
+    keep = [",".join(v for j, v in enumerate(r.split(",")) if j != k) for r in lines[:2]]
+    (tmp_path / "undated.csv").write_text("\n".join(keep) + "\n")
+    return tmp_path / "undated.csv"
 
 
 def test_cli_series_and_bad_input(scene, tmp_path):
@@ -153,3 +171,17 @@ def test_cli_series_and_bad_input(scene, tmp_path):
                         f"{files[1]},2026-02-01,,\n")
     with pytest.raises(InputError, match="both images and cameras"):
         read_manifest(manifest)
+
+
+def test_an_epoch_without_images_runs_its_pairs_in_3d(tmp_path):
+    from dvf_geo.config import RunConfig
+    from dvf_geo.workflow.series import _pair_config
+    from dvf_geo.workflow.series_inputs import Epoch
+
+    with_images = Epoch(tmp_path / "a.laz", None, tmp_path, tmp_path)
+    without = Epoch(tmp_path / "b.laz", None)
+    logged = []
+    cfg, images = _pair_config(with_images, without, RunConfig(mode="fusion"), logged.append)
+    assert cfg.mode == "3d" and not images and "b.laz" in logged[0]
+    cfg, images = _pair_config(with_images, with_images, RunConfig(), logged.append)
+    assert images and cfg.mode is None and len(logged) == 1
