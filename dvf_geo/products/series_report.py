@@ -103,8 +103,12 @@ def _maps(field: SeriesField) -> str:
     last = np.linalg.norm(field.epoch(field.n)["d"], axis=1)
     vel = np.linalg.norm(field.rate("velocity")["d"], axis=1)
     fig, (ax, bx, cx) = _figure(3, 15.0, 4.8)
-    _map(fig, ax, xy[keep], last[keep], f"E0 to E{field.n}: magnitude", "m", cmap="viridis")
-    _map(fig, bx, xy[keep], vel[keep], "Velocity", f"m/{field.unit}", cmap="magma")
+    top = {k: float(np.nanpercentile(v, 99)) if np.isfinite(v).any() else 1.0
+           for k, v in (("last", last), ("vel", vel))}
+    _map(fig, ax, xy[keep], last[keep], f"E0 to E{field.n}: magnitude", "m", cmap="viridis",
+         vmin=0, vmax=top["last"], extend="max")
+    _map(fig, bx, xy[keep], vel[keep], "Velocity", f"m/{field.unit}", cmap="magma",
+         vmin=0, vmax=top["vel"], extend="max")
     closure = np.where(field.traj.dof > 0, field.traj.closure.astype(float), np.nan)
     _map(fig, cx, xy[keep], closure[keep], "Closure (1: direct and chained disagree)",
          "flag", cmap="coolwarm", vmin=0, vmax=1)

@@ -35,7 +35,8 @@ from .run import PRODUCTS as PAIR_PRODUCTS
 from .run import run
 from ..io.table import iso
 from .series_inputs import Epoch, Series
-from .trajectories import adjust, estimate_components, fill_free, observation, series_pairs
+from .trajectories import (adjust, estimate_components, fill_free, local_factor,
+                           observation, scale, series_pairs)
 
 PRODUCTS = ("series.laz", "series.gpkg", "report.html", "series.json")
 #: A consecutive pair's field is looked up within this many of its epoch's mean resolutions.
@@ -232,6 +233,7 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
             share, factor = estimate_components(d, cov, pairs, times)
             weak = records[(0, 1)]["mean_resolution_m"] ** 2
             traj = fill_free(adjust(d, cov * factor, pairs, times, share), direct, weak)
+            traj = scale(traj, local_factor(cloud.xyz, traj))
         field = SeriesField(cloud, [e.time for e in epochs], traj, normal, spec.unit)
         progress("write", 0.95)
         with output_faults(out), staged_products(out, PRODUCTS, "series.json") as stage:

@@ -30,6 +30,8 @@ from ..dimensions import DETERMINED_LIMIT, FREE_VARIANCE
 CHUNK = 20_000
 #: The largest shared share ρ (at 1 the model is singular).
 MAX_SHARE = 0.9
+#: Closure tests around each point that set its local variance factor.
+LOCAL_TESTS = 200
 
 
 def series_pairs(n_epochs: int) -> list[tuple[int, int]]:
@@ -87,24 +89,53 @@ def fill_free(traj: Trajectories, direct: np.ndarray, weak: float) -> Trajectori
     """Give a vector wherever all its directions are determined or the direct pair gave
     one, so the series never has fewer vectors than its pairs.
 
-    Where the direct pair gave a vector, the directions the adjustment determines only
-    weakly (variance ``weak`` or more, e.g. the square of the scan resolution: the angle
-    between two pairs' planes fixes them, not the data) or not at all take the direct
-    vector's components and stay free (FREE_VARIANCE)."""
+    A direction counts as determined where its variance is below ``weak`` (e.g. the square
+    of the scan resolution): a direction that only the angle between two pairs' planes
+    fixes is not. Undetermined directions become free (FREE_VARIANCE); where the direct
+    pair gave a vector they take its components."""
     finite = np.isfinite(traj.cov).all((-1, -2))
     lam, V = np.linalg.eigh(np.where(finite[..., None, None], traj.cov, 0.0))
     has = np.isfinite(direct).all(-1)
-    free = ~finite[..., None] | (lam >= np.where(has, min(weak, DETERMINED_LIMIT),
-                                                 DETERMINED_LIMIT)[..., None])
+    free = ~finite[..., None] | (lam >= min(weak, DETERMINED_LIMIT))
     proj = np.einsum("nkia,nka,nkja->nkij", V, free, V)        # onto the free directions
     x = np.nan_to_num(traj.x)
     x = np.where(has[..., None], x + np.einsum("nkij,nkj->nki", proj, np.where(
         has[..., None], direct, 0.0) - x), traj.x)
-    swap = has & free.any(-1) & finite
+    swap = free.any(-1) & finite
     lam = np.where(free, FREE_VARIANCE, lam)
     cov = np.where(swap[..., None, None], np.einsum("nkia,nka,nkja->nkij", V, lam, V),
                    traj.cov)
     traj.x, traj.cov, traj.vector = x, cov, ~free.any(-1) | has
+    return traj
+
+
+def local_factor(xyz: np.ndarray, traj: Trajectories, k: int = LOCAL_TESTS) -> np.ndarray:
+    """Each point's variance factor relative to the series-wide one: the 95 % quantile of
+    χ²/χ²_dof,0.95 over the closure tests of its ``k`` nearest tested points (1 where
+    fewer than ``k`` points are tested).
+
+    The pairs' errors differ between kinds of ground (a slide, a smooth slope, stable
+    rock); the closures around a point show how wide its 95 % region must be there."""
+    from scipy.spatial import cKDTree
+
+    tested = traj.dof > 0
+    if tested.sum() < k:
+        return np.ones(len(xyz))
+    ratio = traj.chi2[tested] / chi2.ppf(0.95, traj.dof[tested])
+    origin = xyz.min(axis=0)
+    tree = cKDTree(xyz[tested] - origin)
+    out = np.empty(len(xyz))
+    for s in range(0, len(xyz), 50_000):
+        _, idx = tree.query(xyz[s:s + 50_000] - origin, k=k, workers=-1)
+        out[s:s + 50_000] = np.quantile(ratio[idx], 0.95, axis=1)
+    return out
+
+
+def scale(traj: Trajectories, f: np.ndarray) -> Trajectories:
+    """The trajectories with every covariance of point i multiplied by f[i]."""
+    traj.cov = traj.cov * f[:, None, None, None]
+    for name in ("velocity_cov", "acceleration_cov"):
+        setattr(traj, name, getattr(traj, name) * f[:, None, None])
     return traj
 
 

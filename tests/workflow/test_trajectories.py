@@ -11,7 +11,9 @@ from dvf_geo.workflow.trajectories import (
     adjust,
     estimate_components,
     fill_free,
+    local_factor,
     observation,
+    scale,
     series_pairs,
 )
 
@@ -132,3 +134,20 @@ def test_normal_only_and_missing_observations():
     assert filled.vector[:, 0].all() and not filled.vector[2:, 1].any()
     assert np.allclose(filled.x[:, 0] @ normal[0].astype(float), 0.1, atol=1e-6)
     assert np.allclose(np.cross(filled.x[:, 0] - direct[:, 0], normal[0]), 0, atol=1e-6)
+
+
+def test_local_factor_calibrates_each_kind_of_ground():
+    rng = np.random.default_rng(4)
+    pairs, truth, d, cov = _simulate(rng, 8000, TIMES, 0.3)
+    xyz = np.column_stack([rng.uniform(0, 100, 8000), rng.uniform(0, 50, 8000),
+                           np.zeros(8000)])
+    right = xyz[:, 0] > 50
+    cov[right] *= 0.25                    # these pairs claim a quarter of their variance
+    share, factor = estimate_components(d, cov, pairs, TIMES)
+    tr = adjust(d, cov * factor, pairs, TIMES, share)
+    err = tr.x[:, -1] - truth[:, -1]
+    before = [within_95(err[m], tr.cov[m, -1]).mean() for m in (~right, right)]
+    assert before[0] > 0.97 and before[1] < 0.93            # one factor cannot fit both
+    tr = scale(tr, local_factor(xyz, tr))
+    after = [within_95(err[m], tr.cov[m, -1]).mean() for m in (~right, right)]
+    assert all(0.93 <= a <= 0.98 for a in after)
