@@ -111,11 +111,13 @@ def fill_free(traj: Trajectories, direct: np.ndarray, weak: float) -> Trajectori
 
 def local_factor(xyz: np.ndarray, traj: Trajectories, k: int = LOCAL_TESTS) -> np.ndarray:
     """Each point's variance factor relative to the series-wide one: the 95 % quantile of
-    χ²/χ²_dof,0.95 over the closure tests of its ``k`` nearest tested points (1 where
-    fewer than ``k`` points are tested).
+    χ²/χ²_dof,0.95 over the closure tests of its ``k`` nearest tested points, at least 1
+    (1 where fewer than ``k`` points are tested).
 
     The pairs' errors differ between kinds of ground (a slide, a smooth slope, stable
-    rock); the closures around a point show how wide its 95 % region must be there."""
+    rock); the closures around a point show where its 95 % region must be wider. It is
+    never narrowed: the closures do not see the errors the direct and chained estimates
+    share, so a region whose closures are tight is not shown to be better."""
     from scipy.spatial import cKDTree
 
     tested = traj.dof > 0
@@ -128,7 +130,7 @@ def local_factor(xyz: np.ndarray, traj: Trajectories, k: int = LOCAL_TESTS) -> n
     for s in range(0, len(xyz), 50_000):
         _, idx = tree.query(xyz[s:s + 50_000] - origin, k=k, workers=-1)
         out[s:s + 50_000] = np.quantile(ratio[idx], 0.95, axis=1)
-    return out
+    return np.maximum(out, 1.0)
 
 
 def scale(traj: Trajectories, f: np.ndarray) -> Trajectories:

@@ -148,6 +148,8 @@ def test_local_factor_calibrates_each_kind_of_ground():
     err = tr.x[:, -1] - truth[:, -1]
     before = [within_95(err[m], tr.cov[m, -1]).mean() for m in (~right, right)]
     assert before[0] > 0.97 and before[1] < 0.93            # one factor cannot fit both
-    tr = scale(tr, local_factor(xyz, tr))
+    f = local_factor(xyz, tr)
+    assert (f >= 1).all() and np.median(f[right]) > np.median(f[~right]) + 0.1
+    tr = scale(tr, f)
     after = [within_95(err[m], tr.cov[m, -1]).mean() for m in (~right, right)]
-    assert all(0.93 <= a <= 0.98 for a in after)
+    assert after[0] >= before[0] and 0.93 <= after[1] <= 0.98
