@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 from datetime import datetime
 from pathlib import Path
 
@@ -37,6 +38,7 @@ class SeriesField:
     traj: object
     normal: np.ndarray
     unit: str
+    _cache: dict = dataclass_field(default_factory=dict, repr=False)
 
     @property
     def n(self) -> int:
@@ -45,13 +47,18 @@ class SeriesField:
     def epoch(self, i: int) -> dict[str, np.ndarray]:
         """Epoch i's (1..n) cumulative displacement, where all three directions are
         determined, its rank, LoD95, significance and normal distance with its LoD95."""
-        x, cov = self.traj.x[:, i - 1], self.traj.cov[:, i - 1]
-        given = None if self.traj.vector is None else self.traj.vector[:, i - 1]
-        return _vector(x, cov, given) | _normal_part(x, cov, self.normal)
+        if i not in self._cache:
+            x, cov = self.traj.x[:, i - 1], self.traj.cov[:, i - 1]
+            given = None if self.traj.vector is None else self.traj.vector[:, i - 1]
+            self._cache[i] = _vector(x, cov, given) | _normal_part(x, cov, self.normal)
+        return self._cache[i]
 
     def rate(self, name: str) -> dict[str, np.ndarray]:
         """``velocity`` or ``acceleration`` as :meth:`epoch` gives a displacement."""
-        return _vector(getattr(self.traj, name), getattr(self.traj, name + "_cov"))
+        if name not in self._cache:
+            self._cache[name] = _vector(getattr(self.traj, name),
+                                        getattr(self.traj, name + "_cov"))
+        return self._cache[name]
 
     def counts(self) -> dict:
         """Points with a vector, a normal distance, a significant vector per epoch, and the

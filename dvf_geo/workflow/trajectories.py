@@ -218,8 +218,8 @@ def _adjust_chunk(d, cov, pairs, n, times, share, with_rates=True):
     R = R.reshape(N, 3 * m, 3 * m) * (detv[:, :, None] & detv[:, None, :])
     R[:, np.arange(3 * m), np.arange(3 * m)] = 1.0
     G = np.linalg.cholesky(R)
-    At = np.linalg.solve(G, A)
-    yt = np.linalg.solve(G, yv[..., None])[..., 0]
+    both = np.linalg.solve(G, np.concatenate([A, yv[..., None]], axis=-1))
+    At, yt = both[..., :-1], both[..., -1]
     x, cx, t2, rank, logdet = _fit(At, yt, None)
     dof = np.maximum(detv.sum(1) - rank, 0)
     out = {"x": x.reshape(N, n, 3), "cov_full": cx, "chi2": t2, "dof": dof,

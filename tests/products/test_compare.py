@@ -261,12 +261,13 @@ def test_bad_dvf_options_and_existing_outputs(tiny_scene, tmp_path):
     assert parse_station_radius(["T5=2.5", "G1=4,G2=5"]) == {"T5": 2.5, "G1": 4.0, "G2": 5.0}
     assert not (tmp_path / "c").exists()
     compare(dvf, st, tmp_path / "c")
-    before = {p: (tmp_path / "c" / p).stat().st_mtime_ns for p in PRODUCTS}
+    written = [p for p in PRODUCTS if p != "stations.png"]       # the figure: series only
+    before = {p: (tmp_path / "c" / p).stat().st_mtime_ns for p in written}
     with pytest.raises(OutputExistsError, match="--overwrite"):
         compare(dvf, st, tmp_path / "c")
-    assert before == {p: (tmp_path / "c" / p).stat().st_mtime_ns for p in PRODUCTS}
+    assert before == {p: (tmp_path / "c" / p).stat().st_mtime_ns for p in written}
     compare(dvf, st, tmp_path / "c", overwrite=True)
-    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == sorted(PRODUCTS)
+    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == sorted(written)
 
 
 def _invoke(*args):
