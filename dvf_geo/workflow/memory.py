@@ -28,6 +28,9 @@ POINT_BYTES = 1_700
 PIXEL_BYTES = 40
 #: Default budget: this share of the machine's memory.
 SHARE = 0.75
+#: Peak bytes of a series' adjustment per reference point and pair (measured 0.78-0.79 kB
+#: on 150k points with 5 and 9 pairs, BENCHMARKS.md "Time series"; with a margin).
+SERIES_PAIR_BYTES = 900
 
 _UNITS = {"": 1, "b": 1, "k": 10**3, "kb": 10**3, "m": 10**6, "mb": 10**6, "g": 10**9,
           "gb": 10**9, "t": 10**12, "tb": 10**12, "kib": 2**10, "mib": 2**20, "gib": 2**30,
@@ -101,3 +104,16 @@ def plan_memory(needs: list[int], budget: int | None, workers: int | None,
         raise ResourceError(f"tile {worst} needs about {gigabytes(largest)} of memory, more "
                             f"than the worker limit of {gigabytes(limit)} (--worker-memory)")
     return MemoryPlan(budget, largest, n, limit)
+
+
+def check_series_memory(points: int, pairs: int, budget: int | None) -> int:
+    """The series' estimated peak (reading the pairs back, adjusting, writing); a
+    :class:`ResourceError` before any work where it exceeds the budget."""
+    need = BASE_BYTES + points * pairs * SERIES_PAIR_BYTES
+    budget = budget if budget is not None else int(SHARE * machine_bytes())
+    if need > budget:
+        raise ResourceError(f"the series' adjustment of {points} reference points over "
+                            f"{pairs} pairs needs about {gigabytes(need)} of memory, more "
+                            f"than the budget of {gigabytes(budget)}: thin the reference "
+                            "epoch, use fewer epochs, or raise --memory")
+    return need

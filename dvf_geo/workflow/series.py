@@ -24,12 +24,14 @@ from ..atomic import output_faults, prepare_out_dir, run_lock, staged_products, 
 from ..config import RunConfig
 from ..dimensions import COVARIANCE_NAMES, full_covariance
 from ..io import read_points
+from ..io.stream import EpochFile
 from ..errors import InputError
 from ..products.compare import compare, read_stations
 from ..products.series import SeriesField, write_series_gpkg, write_series_laz
 from ..products.series_report import write_series_report
 from ..progress import silent
 from ..timing import Timer
+from .memory import check_series_memory, parse_size
 from .records import versions
 from .run import PRODUCTS as PAIR_PRODUCTS
 from .run import run
@@ -207,6 +209,9 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
     if stations is not None and read_stations(stations).times is None:
         raise InputError("a series' stations CSV needs a datetime column (one row per "
                          "station and epoch)", stations)
+    reference = EpochFile.open(epochs[0].file)
+    need = check_series_memory(reference.count, len(series_pairs(n + 1)),
+                               parse_size(memory, "--memory"))
     finished = Path(out, "series.json").is_file()
     prepare_out_dir(out, PRODUCTS if finished else (), overwrite, create=False)
     timer = Timer()
@@ -250,6 +255,7 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
                 "shared_share": share, "variance_factor": factor,
                 "consecutive_reached": reached,
                 "counts": counts, "gpkg": gpkg, "timings_s": timer.to_dict(),
+                "memory_estimate_bytes": need,
                 "reference": {"file": str(epochs[0].file), "datetime": iso(epochs[0].time),
                               "points": len(cloud)},
             }

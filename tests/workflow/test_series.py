@@ -149,6 +149,9 @@ def test_cli_series_and_bad_input(scene, tmp_path):
     assert r.exit_code == 1 and "none.laz" in r.output
     r = runner.invoke(main, ["series", "--out", str(tmp_path / "x")])
     assert r.exit_code == 2
+    r = runner.invoke(main, ["series", *files, "--out", str(tmp_path / "x"), "--memory",
+                             "300MB"])
+    assert r.exit_code == 1 and "needs about" in r.output and "--memory" in r.output
     assert not (tmp_path / "x").exists()
     manifest = tmp_path / "m.csv"
     manifest.write_text(f"file,datetime\n{files[0]},2026-01-01\n{tmp_path}/gone.laz,2026-02-01\n")
