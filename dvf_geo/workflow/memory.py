@@ -28,9 +28,9 @@ POINT_BYTES = 1_700
 PIXEL_BYTES = 40
 #: Default budget: this share of the machine's memory.
 SHARE = 0.75
-#: Peak bytes of a series' adjustment per reference point and pair (measured 0.78-0.79 kB
-#: on 150k points with 5 and 9 pairs, BENCHMARKS.md "Time series"; with a margin).
-SERIES_PAIR_BYTES = 900
+#: Peak bytes of a series per reference point and pair beyond BASE_BYTES (measured 0.3 kB
+#: on 150k points with 5 and 9 pairs: 619 and 802 MB in all; with a margin).
+SERIES_PAIR_BYTES = 400
 
 _UNITS = {"": 1, "b": 1, "k": 10**3, "kb": 10**3, "m": 10**6, "mb": 10**6, "g": 10**9,
           "gb": 10**9, "t": 10**12, "tb": 10**12, "kib": 2**10, "mib": 2**20, "gib": 2**30,

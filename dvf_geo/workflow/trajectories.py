@@ -26,8 +26,15 @@ from scipy.stats import chi2
 
 from ..dimensions import DETERMINED_LIMIT, FREE_VARIANCE
 
-#: Points adjusted at once (memory: about (9 rows per epoch)² floats per point).
-CHUNK = 20_000
+#: Memory of the points adjusted at once: about 430 m² bytes per point for m pairs (the
+#: whitened design, correlation and Cholesky factor of 3m rows), so the chunk shrinks as the
+#: series grows and the peak stays bounded whatever the number of points.
+CHUNK_BYTES = 128 * 2**20
+
+
+def chunk_points(m: int) -> int:
+    """Points adjusted at once for ``m`` pairs."""
+    return max(500, CHUNK_BYTES // (430 * m * m))
 #: The largest shared share ρ (at 1 the model is singular).
 MAX_SHARE = 0.9
 #: Closure tests around each point that set its local variance factor.
@@ -127,9 +134,9 @@ def local_factor(xyz: np.ndarray, traj: Trajectories, k: int = LOCAL_TESTS) -> n
     origin = xyz.min(axis=0)
     tree = cKDTree(xyz[tested] - origin)
     out = np.empty(len(xyz))
-    for s in range(0, len(xyz), 50_000):
-        _, idx = tree.query(xyz[s:s + 50_000] - origin, k=k, workers=-1)
-        out[s:s + 50_000] = np.quantile(ratio[idx], 0.95, axis=1)
+    for s in range(0, len(xyz), 20_000):
+        _, idx = tree.query(xyz[s:s + 20_000] - origin, k=k, workers=-1)
+        out[s:s + 20_000] = np.quantile(ratio[idx], 0.95, axis=1)
     return np.maximum(out, 1.0)
 
 
@@ -262,8 +269,9 @@ def adjust(d: np.ndarray, cov: np.ndarray, pairs: list[tuple[int, int]], times: 
     v, cv, a, ca = (np.full((N, 3), np.nan), np.full((N, 3, 3), np.nan),
                     np.full((N, 3), np.nan), np.full((N, 3, 3), np.nan))
     t2, dof = np.zeros(N), np.zeros(N, np.int64)
-    for s in range(0, N, CHUNK):
-        sl = slice(s, s + CHUNK)
+    step = chunk_points(len(pairs))
+    for s in range(0, N, step):
+        sl = slice(s, s + step)
         o = _adjust_chunk(d[sl], cov[sl], pairs, n, times, share)
         f = np.where(fails(o["chi2"], o["dof"]), o["chi2"] / np.maximum(o["dof"], 1), 1.0)
         blocks = o["cov_full"].reshape(-1, n, 3, n, 3)
@@ -307,8 +315,11 @@ def estimate_components(d: np.ndarray, cov: np.ndarray, pairs: list[tuple[int, i
     idx = rng.choice(len(d), min(sample, len(d)), replace=False)
     d, cov = d[idx], cov[idx]
     best = (-np.inf, 0.0, None)
+    step = chunk_points(len(pairs))
     for rho in np.linspace(0.0, MAX_SHARE, 7):
-        o = _adjust_chunk(d, cov, pairs, n, times, rho, with_rates=False)
+        parts = [_adjust_chunk(d[s:s + step], cov[s:s + step], pairs, n, times, rho,
+                               with_rates=False) for s in range(0, len(d), step)]
+        o = {k: np.concatenate([q[k] for q in parts]) for k in ("chi2", "dof", "logdet")}
         ok = o["dof"] > 0
         if not ok.any():
             return 0.0, 1.0
