@@ -14,6 +14,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -105,6 +106,57 @@ def run_pair(epochs: tuple[Epoch, ...], a: int, b: int, out: Path, cfg: RunConfi
                progress=progress, log=log, **img, **execution)
     return rec | {"status": "computed", "total_s": info["timings_s"]["total"],
                   "mean_resolution_m": info["mean_resolution_m"], "mode": info["mode"]}
+
+
+def _log_stderr(message: str) -> None:
+    """A Dask worker's log: one line on its standard error."""
+    print(f"dvfgeo: {message}", file=sys.stderr, flush=True)
+
+
+def run_pairs(order: list[tuple[int, int]], epochs: tuple[Epoch, ...], out: Path,
+              cfg: RunConfig, log, progress, workers: int | None, scheduler: str | None,
+              worker_memory: str, memory: str) -> tuple[dict, dict]:
+    """Run (or reuse) every pair: in this process, one after another (each pair's tiles
+    in this process), or as Dask tasks on a local cluster of ``workers`` processes or on
+    ``scheduler`` (each pair's tiles then run in its worker). Their records and how."""
+    if (workers is None or workers < 2) and scheduler is None or len(order) == 1:
+        records = {}
+        for k, (a, b) in enumerate(order):
+            sub = (lambda s, f, k=k, a=a, b=b: progress(f"pair {pair_name(a, b)}: {s}",
+                                                        0.9 * (k + f) / len(order)))
+            records[(a, b)] = run_pair(epochs, a, b, out, cfg, log, sub, workers=workers,
+                                       scheduler=scheduler, worker_memory=worker_memory,
+                                       memory=memory)
+        return records, {"executor": "local", "pairs_in_parallel": 1}
+    from dask.distributed import Client, as_completed
+
+    from .cluster import local_cluster
+    from .memory import SHARE, machine_bytes
+
+    budget = parse_size(memory, "--memory") or int(SHARE * machine_bytes())
+    limit = parse_size(worker_memory, "--worker-memory")
+    cluster = None
+    if scheduler is None:
+        limit = min(limit or budget // workers, budget // workers)
+        cluster = local_cluster(workers, str(limit))
+    client = Client(cluster if cluster is not None else scheduler)
+    try:
+        n = len(client.scheduler_info()["workers"])
+        share = str(limit) if limit else "auto"
+        futures = {client.submit(run_pair, epochs, a, b, out, cfg, _log_stderr, silent,
+                                 memory=share, key=f"dvfgeo-pair-{pair_name(a, b)}",
+                                 pure=False): (a, b) for a, b in order}
+        records = {}
+        for k, fut in enumerate(as_completed(list(futures))):
+            records[futures[fut]] = fut.result()
+            progress(f"pairs ({k + 1} of {len(order)} done)", 0.9 * (k + 1) / len(order))
+            fut.release()
+        return records, {"executor": "dask", "scheduler": scheduler or "local",
+                         "pairs_in_parallel": n}
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
 
 
 @dataclasses.dataclass
@@ -200,9 +252,9 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
 
     Returns the content of ``series.json``. ``overwrite`` replaces the series' products;
     pairs are recomputed only where their inputs, configuration or dvf-geo version changed
-    (so an epoch appended to a series costs its two new pairs). ``workers``,
-    ``scheduler``, ``worker_memory`` and ``memory`` are passed to each pair's run (its tiles
-    run on Dask).
+    (so an epoch appended to a series costs its two new pairs). With ``workers`` (2 or
+    more) or ``scheduler`` the pairs run as Dask tasks (:func:`run_pairs`); ``memory`` is
+    the budget of all of them together.
     """
     cfg = cfg or RunConfig()
     epochs, n = spec.epochs, len(spec.epochs) - 1
@@ -221,14 +273,9 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
                 Path(out, p).unlink(missing_ok=True)
         out = prepare_out_dir(out, PRODUCTS, overwrite, keep=True)
         order = [(0, 1)] + [p for i in range(2, n + 1) for p in ((0, i), (i - 1, i))]
-        records = {}
-        execution = {"workers": workers, "scheduler": scheduler,
-                     "worker_memory": worker_memory, "memory": memory}
         with timer.stage("pairs"):
-            for k, (a, b) in enumerate(order):
-                sub = (lambda s, f, k=k: progress(f"pair {pair_name(a, b)}: {s}",
-                                                  0.9 * (k + f) / len(order)))
-                records[(a, b)] = run_pair(epochs, a, b, out, cfg, log, sub, **execution)
+            records, execution = run_pairs(order, epochs, out, cfg, log, progress, workers,
+                                           scheduler, worker_memory, memory)
         progress("adjust", 0.9)
         with timer.stage("read_pairs"):
             cloud = read_points(epochs[0].file)
@@ -252,6 +299,7 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
                 "dated": spec.dated, "time_unit": spec.unit,
                 "pairs": [records[p] for p in order],
                 "pairs_computed": sum(r["status"] == "computed" for r in records.values()),
+                "execution": execution,
                 "shared_share": share, "variance_factor": factor,
                 "consecutive_reached": reached,
                 "counts": counts, "gpkg": gpkg, "timings_s": timer.to_dict(),

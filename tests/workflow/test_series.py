@@ -106,6 +106,24 @@ def test_resume_recomputes_nothing_finished(done, scene, tmp_path):
     assert info3["pairs_computed"] == 0 and info3["time_unit"] == "epoch step"
 
 
+def test_pairs_on_dask_give_the_same_field(done, scene, tmp_path):
+    out, _ = done
+    copy = tmp_path / "s"
+    shutil.copytree(out, copy)
+    for name in ("E0-E3", "E2-E3"):
+        shutil.rmtree(copy / "pairs" / name)
+    info = series(read_manifest(scene / "epochs.csv"), copy, overwrite=True, workers=2,
+                  log=lambda m: None)
+    assert info["execution"]["executor"] == "dask" and info["pairs_computed"] == 2
+    for name in ("E0-E3", "E2-E3"):
+        _, a, _ = read_dvf(out / "pairs" / name / "displacements.laz")
+        _, b, _ = read_dvf(copy / "pairs" / name / "displacements.laz")
+        assert np.array_equal(np.isnan(a), np.isnan(b)) and np.allclose(a, b, equal_nan=True)
+    assert np.array_equal(read_points(out / "series.laz").dims["E3DisplacementX"],
+                          read_points(copy / "series.laz").dims["E3DisplacementX"],
+                          equal_nan=True)
+
+
 def test_dated_stations_are_compared_per_epoch(done, scene, tmp_path):
     out, _ = done
     copy = tmp_path / "s"
