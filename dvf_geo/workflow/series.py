@@ -286,6 +286,7 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
             weak = records[(0, 1)]["mean_resolution_m"] ** 2
             traj = fill_free(adjust(d, cov * factor, pairs, times, share), direct, weak)
             traj = scale(traj, local_factor(cloud.xyz, traj))
+            del d, cov, direct                      # the observations: not needed now
         field = SeriesField(cloud, [e.time for e in epochs], traj, normal, spec.unit)
         progress("write", 0.95)
         with output_faults(out), staged_products(out, PRODUCTS, "series.json") as stage:
