@@ -30,7 +30,10 @@ class SeriesField:
 
     ``times``: the n + 1 epochs' UTC date-times; ``traj``: the adjustment (x, cov, velocity,
     acceleration, chi2, dof, closure); ``normal``: (N, 3) upward normals of E0 (NaN where
-    none); ``unit``: the time unit of the rates ("year" or "epoch step").
+    none); ``unit``: the time unit of the rates ("year" or "epoch step"); ``direct_normal``:
+    the direct pairs' own normal distances and LoD95 (N, n), given where the adjustment
+    leaves the normal undetermined (so the series has a normal distance wherever its direct
+    pairs have one).
     """
 
     cloud: PointCloud
@@ -38,6 +41,7 @@ class SeriesField:
     traj: object
     normal: np.ndarray
     unit: str
+    direct_normal: tuple[np.ndarray, np.ndarray] | None = None
     _cache: dict = dataclass_field(default_factory=dict, repr=False)
 
     @property
@@ -50,7 +54,12 @@ class SeriesField:
         if i not in self._cache:
             x, cov = self.traj.x[:, i - 1], self.traj.cov[:, i - 1]
             given = None if self.traj.vector is None else self.traj.vector[:, i - 1]
-            self._cache[i] = _vector(x, cov, given) | _normal_part(x, cov, self.normal)
+            e = _vector(x, cov, given) | _normal_part(x, cov, self.normal)
+            if self.direct_normal is not None:
+                nd, lod = (a[:, i - 1] for a in self.direct_normal)
+                use = ~np.isfinite(e["nd"]) & np.isfinite(nd) & np.isfinite(lod)
+                e["nd"], e["nlod"] = np.where(use, nd, e["nd"]), np.where(use, lod, e["nlod"])
+            self._cache[i] = e
         return self._cache[i]
 
     def rate(self, name: str) -> dict[str, np.ndarray]:

@@ -168,6 +168,8 @@ class PairField:
     cov: np.ndarray
     normal: np.ndarray
     vector: np.ndarray          #: the run's own vectors (NaN where none)
+    distance: np.ndarray        #: the run's own normal distances and their LoD95
+    lod: np.ndarray
 
 
 def read_pair(folder: Path) -> PairField:
@@ -180,7 +182,7 @@ def read_pair(folder: Path) -> PairField:
     nd = dims["DVFNormalDistance"].astype(np.float64)
     nvar = (dims["DVFNormalLoD95"].astype(np.float64) / 1.96) ** 2
     d, cov = observation(vector, cov, normal, nd, nvar)
-    return PairField(cloud.xyz, d, cov, normal, vector)
+    return PairField(cloud.xyz, d, cov, normal, vector, nd, dims["DVFNormalLoD95"])
 
 
 def _on_reference(field: PairField, xyz0: np.ndarray, origin: np.ndarray) -> np.ndarray:
@@ -200,13 +202,14 @@ def _take(field: PairField, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def observations(out: Path, records: dict, xyz0: np.ndarray, n: int):
     """Every reference point's observation of every pair: (N, m, 3), (N, m, 3, 3), the
-    reference normals, the direct pairs' vectors (N, n, 3) and the share of points each
-    consecutive pair reached."""
+    reference normals, the direct pairs' own vectors (N, n, 3), normal distances and their
+    LoD95 (N, n) and the share of points each consecutive pair reached."""
     pairs = series_pairs(n + 1)
     origin = xyz0.min(axis=0)
     N = len(xyz0)
     d, cov = np.full((N, len(pairs), 3), np.nan), np.full((N, len(pairs), 3, 3), np.nan)
     normal, direct = None, np.full((N, n, 3), np.nan)
+    distance, lod = np.full((N, n), np.nan), np.full((N, n), np.nan)
     pos = xyz0.copy()              # each point's position at the previous epoch
     reached = {}
     for i in range(1, n + 1):
@@ -214,7 +217,9 @@ def observations(out: Path, records: dict, xyz0: np.ndarray, n: int):
         field = read_pair(out / records[(0, i)]["folder"])
         idx = _on_reference(field, xyz0, origin)
         d[:, p], cov[:, p] = _take(field, idx)
-        direct[idx >= 0, i - 1] = field.vector[idx[idx >= 0]]
+        at = idx[idx >= 0]
+        direct[idx >= 0, i - 1] = field.vector[at]
+        distance[idx >= 0, i - 1], lod[idx >= 0, i - 1] = field.distance[at], field.lod[at]
         if normal is None:
             normal = np.full((N, 3), np.nan)
             normal[idx >= 0] = field.normal[idx[idx >= 0]]
@@ -232,7 +237,7 @@ def observations(out: Path, records: dict, xyz0: np.ndarray, n: int):
             chained = pos
         known = _full(d[:, p], cov[:, p])
         pos = np.where(known[:, None], xyz0 + d[:, p], chained)
-    return pairs, d, cov, normal, direct, reached
+    return pairs, d, cov, normal, direct, (distance, lod), reached
 
 
 def _full(d: np.ndarray, cov: np.ndarray) -> np.ndarray:
@@ -279,7 +284,8 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
         progress("adjust", 0.9)
         with timer.stage("read_pairs"):
             cloud = read_points(epochs[0].file)
-            pairs, d, cov, normal, direct, reached = observations(out, records, cloud.xyz, n)
+            pairs, d, cov, normal, direct, fallback, reached = observations(
+                out, records, cloud.xyz, n)
         times = spec.times()
         with timer.stage("adjust"):
             share, factor = estimate_components(d, cov, pairs, times)
@@ -287,7 +293,8 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
             traj = fill_free(adjust(d, cov * factor, pairs, times, share), direct, weak)
             traj = scale(traj, local_factor(cloud.xyz, traj))
             del d, cov, direct                      # the observations: not needed now
-        field = SeriesField(cloud, [e.time for e in epochs], traj, normal, spec.unit)
+        field = SeriesField(cloud, [e.time for e in epochs], traj, normal, spec.unit,
+                            fallback)
         progress("write", 0.95)
         with output_faults(out), staged_products(out, PRODUCTS, "series.json") as stage:
             with timer.stage("write"):

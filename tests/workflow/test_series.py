@@ -82,6 +82,10 @@ def test_cumulative_field_is_as_accurate_as_the_direct_pair(done, scene):
     ok = has & np.isfinite(d).all(1)
     assert ok.mean() >= (has & np.isfinite(direct).all(1)).mean() - 1e-9
     assert within_95(d[ok] - truth[ok], cov[ok]).mean() > 0.8
+    # never fewer normal distances (M3C2's kind of answer) than the direct pair
+    dc = read_points(out / "pairs/E0-E3/displacements.laz")
+    nd = cloud.dims[f"E{N_EPOCHS - 1}NormalDistance"]
+    assert np.isfinite(nd).sum() >= np.isfinite(dc.dims["DVFNormalDistance"]).sum()
     # nothing moves in the first interval: E1 is not significant where the truth is ~0
     _, truth1, _ = read_dvf(scene / "truth" / "E1.laz")
     still = np.isfinite(truth1).all(1) & (np.linalg.norm(truth1, axis=1) < 1e-9)
