@@ -16,7 +16,8 @@ resume: the pairs recomputed are counted), then score against the truth of every
 
 Usage::
 
-    python benchmarks/bench_series.py --preset small --seeds 811:4 812:6 [--out bench_series]
+    python benchmarks/bench_series.py --preset small --seeds 811:4 812:6 [--images] \
+        [--out bench_series]
 """
 
 from __future__ import annotations
@@ -151,6 +152,8 @@ def main() -> None:
     ap.add_argument("--seeds", nargs="+", default=["811:4", "812:6"],
                     help="SEED:EPOCHS pairs")
     ap.add_argument("--kill-after", type=int, default=2, help="kill after this many pairs")
+    ap.add_argument("--images", action="store_true",
+                    help="simulate the camera images too: the pairs run in fusion mode")
     ap.add_argument("--out", default="bench_series")
     args = ap.parse_args()
     root = Path(args.out)
@@ -161,7 +164,7 @@ def main() -> None:
         scene = root / f"{args.preset}-{seed}-{n_epochs}"
         if not scene.exists():
             t0 = time.perf_counter()
-            simulate(scene, args.preset, seed, images=False, n_epochs=n_epochs)
+            simulate(scene, args.preset, seed, images=args.images, n_epochs=n_epochs)
             print(f"simulated {scene} in {time.perf_counter() - t0:.0f} s", flush=True)
         out = root / f"series-{args.preset}-{seed}-{n_epochs}"
         if (out / "series.json").exists():
