@@ -503,7 +503,7 @@ class SimulateAlgorithm(DvfGeoAlgorithm):
 
 
 class SeriesAlgorithm(DvfGeoAlgorithm):
-    MANIFEST, FILES, DATES = "MANIFEST", "FILES", "DATES"
+    MANIFEST, FILES, DATES, STATIONS = "MANIFEST", "FILES", "DATES", "STATIONS"
     EPOCHS, TRAJECTORIES, REPORT = "EPOCHS", "TRAJECTORIES", "REPORT"
 
     def name(self):
@@ -522,6 +522,9 @@ class SeriesAlgorithm(DvfGeoAlgorithm):
             "the manifest's folder) or the point cloud files (LAS, LAZ, COPC or PLY), in date "
             "order, with optional dates (comma-separated ISO 8601 date-times, one per file; "
             "empty: one day apart, velocities per epoch step). Give one of the two.\n"
+            "Stations (optional): a CSV of GNSS / total-station check points with a datetime "
+            "column, one row per station and epoch, dx,dy,dz cumulative since E0; compared per "
+            "epoch into the output's compare/ folder and drawn in the report.\n"
             "Mode: auto (fusion for the pairs whose epochs both have images, else 3d), fusion, "
             "3d or 2d.\n"
             + ESTIMATION_HELP + "\n\n"
@@ -541,6 +544,10 @@ class SeriesAlgorithm(DvfGeoAlgorithm):
             layerType=TYPE_FILE, optional=True))
         self.addParameter(QgsProcessingParameterString(
             self.DATES, self.tr("Dates of the files (D0,D1,..., ISO 8601; empty: one day apart)"),
+            optional=True))
+        self.addParameter(QgsProcessingParameterFile(
+            self.STATIONS, self.tr("Dated stations CSV (name,x,y,z,dx,dy,dz,datetime)"),
+            behavior=FILE_BEHAVIOR, fileFilter=self.tr("CSV (*.csv *.txt);;All files (*.*)"),
             optional=True))
         self.add_estimation_parameters()
         self.add_output_parameters()
@@ -578,6 +585,9 @@ class SeriesAlgorithm(DvfGeoAlgorithm):
         out = self.parameterAsString(parameters, self.OUTPUT, context)
         args = (["series"] + self.epoch_args(parameters, context) + ["--out", out]
                 + self.estimation_args(parameters, context))
+        stations = self._optional_path(parameters, self.STATIONS, context)
+        if stations:
+            args += ["--stations", stations]
         if self.parameterAsBoolean(parameters, self.OVERWRITE, context):
             args.append("--overwrite")
         run_dvfgeo(args, feedback)

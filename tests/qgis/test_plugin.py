@@ -375,8 +375,9 @@ def test_series_parameters(plugin):
     alg = QgsApplication.processingRegistry().algorithmById("dvfgeo:series")
     assert alg is not None and alg.displayName() == "Displacement time series"
     names = {p.name() for p in alg.parameterDefinitions()}
-    assert {"MANIFEST", "FILES", "DATES", "MODE", "MAX_DISPLACEMENT", "REGISTRATION_ERROR",
-            "CONFIG", "WORKERS", "LOAD_LAYERS", "OVERWRITE", "OUTPUT"} <= names
+    assert {"MANIFEST", "FILES", "DATES", "STATIONS", "MODE", "MAX_DISPLACEMENT",
+            "REGISTRATION_ERROR", "CONFIG", "WORKERS", "LOAD_LAYERS", "OVERWRITE",
+            "OUTPUT"} <= names
     assert {o.name() for o in alg.outputDefinitions()} >= {"OUTPUT", "EPOCHS", "TRAJECTORIES",
                                                            "REPORT"}
     # the estimate options are the same definitions in both algorithms
@@ -426,16 +427,23 @@ def test_series_end_to_end(plugin, epochs, tmp_path):
     old_style = ProcessingConfig.getSetting(ProcessingConfig.VECTOR_POINT_STYLE)
     ProcessingConfig.setSettingValue(ProcessingConfig.VECTOR_POINT_STYLE, str(plain_qml))
     out = tmp_path / "series"
+    # dated stations: the scene's, at the second and third epochs (cumulative since E0)
+    rows = (Path(files[0]).parent / "stations.csv").read_text().splitlines()
+    dates = SERIES_DATES.split(",")[1:]
+    stations = tmp_path / "stations.csv"
+    stations.write_text("\n".join([rows[0] + ",datetime"] + [f"{r},{d}" for r in rows[1:]
+                                                              for d in dates]) + "\n")
     context = QgsProcessingContext()
     context.setProject(QgsProject.instance())
     feedback = Recorder()
     try:
         result = processing.runAndLoadResults("dvfgeo:series", {
-            "FILES": files, "DATES": SERIES_DATES, "MODE": 2, "OUTPUT": str(out)},
-            context=context, feedback=feedback)
+            "FILES": files, "DATES": SERIES_DATES, "MODE": 2, "OUTPUT": str(out),
+            "STATIONS": str(stations)}, context=context, feedback=feedback)
     finally:
         ProcessingConfig.setSettingValue(ProcessingConfig.VECTOR_POINT_STYLE, old_style or "")
-    for name in ("series.gpkg", "series.laz", "report.html", "series.json"):
+    for name in ("series.gpkg", "series.laz", "report.html", "series.json",
+                 "compare/compare.json", "compare/stations.png"):
         assert (out / name).is_file(), name
     assert result["REPORT"] == str(out / "report.html")
     assert feedback.progress_values and max(feedback.progress_values) == pytest.approx(100.0)
