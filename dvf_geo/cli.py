@@ -96,12 +96,13 @@ class _Workers(click.ParamType):
 def execution_options(f):
     """``--workers``, ``--scheduler``, ``--memory``, ``--worker-memory``: where the tiles run."""
     @click.option("--workers", type=_Workers(), default=None,
-                  help="Run the tile pairs on a local Dask cluster of N worker processes "
-                  "('auto': one per core). Default: in this process.")
+                  help="Run the tile pairs (series: the epoch pairs) on a local Dask "
+                  "cluster of N worker processes ('auto': one per core). Default: in this "
+                  "process.")
     @click.option("--scheduler", metavar="ADDRESS",
-                  help="Run the tile pairs on an existing Dask cluster (e.g. "
-                  "tcp://host:8786); its workers need dvf-geo, the inputs and OUT on shared "
-                  "storage.")
+                  help="Run the tile pairs (series: the epoch pairs) on an existing Dask "
+                  "cluster (e.g. tcp://host:8786); its workers need dvf-geo, the inputs and "
+                  "OUT on shared storage.")
     @click.option("--memory", default="auto", show_default=True, metavar="SIZE",
                   help="Memory budget of the run, all processes together (e.g. 8GB; auto: "
                   "75 % of the machine's). Each tile's need is estimated first: fewer "
