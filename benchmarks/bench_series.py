@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dvf_geo.dimensions import within_95
+from dvf_geo.dimensions import stored_covariance, within_95
 from dvf_geo.io import read_points
 from dvf_geo.products.laz import read_dvf
 from dvf_geo.simulate import simulate
@@ -63,20 +63,6 @@ def run_with_kill(scene: Path, out: Path, kill_after_pairs: int) -> dict:
             "resume_wall_s": time.perf_counter() - t0}
 
 
-def _cov(cloud, i: int) -> np.ndarray:
-    cov = np.empty((len(cloud), 3, 3))
-    for a, b in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)):
-        cov[:, a, b] = cov[:, b, a] = cloud.dims[f"E{i}Cov{'XYZ'[a]}{'XYZ'[b]}"]
-    return cov
-
-
-def _pair_cov(cloud) -> np.ndarray:
-    cov = np.empty((len(cloud), 3, 3))
-    for a, b in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)):
-        cov[:, a, b] = cov[:, b, a] = cloud.dims[f"DVFCov{'XYZ'[a]}{'XYZ'[b]}"]
-    return cov
-
-
 def scores(d: np.ndarray, cov: np.ndarray, truth: np.ndarray, res: float,
            sel: np.ndarray) -> dict:
     has = np.isfinite(truth).all(1) & sel
@@ -100,13 +86,14 @@ def evaluate_series(scene: Path, out: Path, info: dict) -> dict:
         d = np.column_stack([cloud.dims[f"E{i}Displacement{c}"] for c in "XYZ"]).astype(float)
         dc, direct, _ = read_dvf(out / f"pairs/E0-E{i}/displacements.laz")
         all_ = np.ones(len(d), bool)
-        row = {"series": scores(d, _cov(cloud, i), truth, res, all_),
-               "direct": scores(direct, _pair_cov(dc), truth, res, all_)}
+        cov, dcov = stored_covariance(cloud.dims, f"E{i}"), stored_covariance(dc.dims)
+        row = {"series": scores(d, cov, truth, res, all_),
+               "direct": scores(direct, dcov, truth, res, all_)}
         if i == n:
             region = tcloud.dims["Region"].astype(int)
             row["regions"] = {name: {
-                "series": scores(d, _cov(cloud, i), truth, res, region == int(code)),
-                "direct": scores(direct, _pair_cov(dc), truth, res, region == int(code))}
+                "series": scores(d, cov, truth, res, region == int(code)),
+                "direct": scores(direct, dcov, truth, res, region == int(code))}
                 for code, name in regions.items() if (region == int(code)).any()}
             row["normal"] = _normal_scores(cloud, dc, truth, res, i)
         per_epoch[f"E{i}"] = row

@@ -67,6 +67,15 @@ def full_covariance(cov6: np.ndarray) -> np.ndarray:
     return out
 
 
+def stored_covariance(dims: dict[str, np.ndarray], prefix: str = "DVF") -> np.ndarray | None:
+    """(N, 3, 3) covariances from the six stored dimensions ``{prefix}CovXX`` .. ``CovZZ``
+    (``E3`` for a series' epoch 3); None where one of them is missing."""
+    names = [prefix + n[3:] for n in COVARIANCE_NAMES]
+    if not all(n in dims for n in names):
+        return None
+    return full_covariance(np.column_stack([dims[n] for n in names]))
+
+
 def packed_covariance(cov: np.ndarray) -> np.ndarray:
     """(N, 6) entries xx, xy, xz, yy, yz, zz of (N, 3, 3) covariances (as stored)."""
     rows, cols = zip(*_PAIRS)

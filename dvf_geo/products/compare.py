@@ -34,13 +34,13 @@ from typing import Callable, Iterable
 import numpy as np
 
 from ..atomic import atomic_path, prepare_out_dir, write_json
-from ..dimensions import COVARIANCE_NAMES, full_covariance, mahalanobis, within_95
+from ..dimensions import mahalanobis, stored_covariance, within_95
 from ..errors import InputError
+from ..io import read_points
 from ..io.table import Table, iso, parse_time, read_table
 from ..progress import silent
 from .compare_series import is_series, plot_stations, series_table
 from .gis import write_layers
-from ..io import read_points
 from .laz import dvf_arrays
 
 PRODUCTS = ("stations.csv", "stations.gpkg", "stations.png", "compare.json")
@@ -446,8 +446,7 @@ def compare(dvf: str | os.PathLike | Iterable[str | os.PathLike], stations: str 
             table = {"run": np.array([name] * len(table["name"]), dtype=object), **table}
         else:
             d, level = dvf_arrays(cloud, path)
-            cov = full_covariance(np.column_stack([cloud.dims[n] for n in COVARIANCE_NAMES])) \
-                if all(n in cloud.dims for n in COVARIANCE_NAMES) else None
+            cov = stored_covariance(cloud.dims)
             table = {"run": np.array([name] * len(st.names), dtype=object),
                      **station_table(st, cloud.xyz, d, level, radii, cov)}
             by_epoch = None

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..dimensions import COVARIANCE_NAMES, full_covariance
+from ..dimensions import stored_covariance
 from ..errors import InputError
 from ..io import PointCloud
 from ..io.table import iso, parse_time
@@ -44,10 +44,7 @@ def epoch_field(cloud: PointCloud, i: int) -> tuple[np.ndarray, np.ndarray, np.n
     """Epoch i's cumulative vectors, levels (1 where a vector) and covariances."""
     d = np.column_stack([cloud.dims[f"E{i}Displacement{c}"] for c in "XYZ"]).astype(float)
     level = np.isfinite(d).all(1).astype(np.uint8)
-    names = [f"E{i}{n[3:]}" for n in COVARIANCE_NAMES]
-    cov = full_covariance(np.column_stack([cloud.dims[n] for n in names])) \
-        if all(n in cloud.dims for n in names) else None
-    return d, level, cov
+    return d, level, stored_covariance(cloud.dims, f"E{i}")
 
 
 def match_epochs(station_times: list[datetime], times: list[datetime]) -> np.ndarray:

@@ -55,15 +55,17 @@ def regions(xy: np.ndarray, significant: np.ndarray, vectors: np.ndarray
     return label, names
 
 
-def _png(fig) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    return base64.b64encode(buf.getvalue()).decode("ascii")
+def _image_html(png: bytes, caption: str) -> str:
+    """A PNG embedded as a figure with its caption."""
+    data = base64.b64encode(png).decode("ascii")
+    return (f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{data}">'
+            f"<figcaption>{html.escape(caption)}</figcaption></figure>")
 
 
 def _figure_html(fig, caption: str) -> str:
-    return (f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,'
-            f'{_png(fig)}"><figcaption>{html.escape(caption)}</figcaption></figure>')
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return _image_html(buf.getvalue(), caption)
 
 
 def _time_plot(field: SeriesField, label: np.ndarray, names: list[str]) -> str:
@@ -125,10 +127,8 @@ def _stations(folder: Path) -> str:
                          "median |e - d| mean (m)", "agree at 95 %", "tested"])
     png = folder / "stations.png"
     if png.is_file():
-        data = base64.b64encode(png.read_bytes()).decode("ascii")
-        text += (f'<figure><img alt="stations" src="data:image/png;base64,{data}">'
-                 "<figcaption>Stations: measured and estimated cumulative magnitude."
-                 "</figcaption></figure>")
+        text += _image_html(png.read_bytes(),
+                            "Stations: measured and estimated cumulative magnitude.")
     return f"<p>Stations: {html.escape(str(report.get('stations')))}</p>" + text
 
 

@@ -18,16 +18,23 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .. import __version__
-from ..atomic import output_faults, prepare_out_dir, run_lock, staged_products, write_json
+from ..atomic import (
+    output_faults,
+    prepare_out_dir,
+    run_lock,
+    staged_products,
+    write_json,
+)
 from ..config import RunConfig
-from ..dimensions import COVARIANCE_NAMES, full_covariance
+from ..dimensions import DETERMINED_LIMIT, stored_covariance
+from ..errors import InputError
 from ..io import read_points
 from ..io.stream import EpochFile
-from ..errors import InputError
+from ..io.table import iso
 from ..products.compare import compare, read_stations
+from ..products.evaluate import match_points
 from ..products.series import SeriesField, write_series_gpkg, write_series_laz
 from ..products.series_report import write_series_report
 from ..progress import silent
@@ -36,10 +43,16 @@ from .memory import check_series_memory, parse_size
 from .records import versions
 from .run import PRODUCTS as PAIR_PRODUCTS
 from .run import run
-from ..io.table import iso
 from .series_inputs import Epoch, Series
-from .trajectories import (adjust, estimate_components, fill_free, local_factor,
-                           observation, scale, series_pairs)
+from .trajectories import (
+    adjust,
+    estimate_components,
+    fill_free,
+    local_factor,
+    observation,
+    scale,
+    series_pairs,
+)
 
 PRODUCTS = ("series.laz", "series.gpkg", "report.html", "series.json")
 #: A consecutive pair's field is looked up within this many of its epoch's mean resolutions.
@@ -177,7 +190,7 @@ def read_pair(folder: Path) -> PairField:
     cloud = read_points(folder / "displacements.laz")
     dims = cloud.dims
     vector = np.column_stack([dims[f"Displacement{c}"] for c in "XYZ"]).astype(np.float64)
-    cov = full_covariance(np.column_stack([dims[n] for n in COVARIANCE_NAMES]))
+    cov = stored_covariance(dims)
     normal = np.column_stack([dims[f"DVFNormal{c}"] for c in "XYZ"]).astype(np.float64)
     nd = dims["DVFNormalDistance"].astype(np.float64)
     nvar = (dims["DVFNormalLoD95"].astype(np.float64) / 1.96) ** 2
@@ -185,12 +198,11 @@ def read_pair(folder: Path) -> PairField:
     return PairField(cloud.xyz, d, cov, normal, vector, nd, dims["DVFNormalLoD95"])
 
 
-def _on_reference(field: PairField, xyz0: np.ndarray, origin: np.ndarray) -> np.ndarray:
+def _on_reference(field: PairField, xyz0: np.ndarray) -> np.ndarray:
     """Index of each reference point in a direct pair's points (-1: missing)."""
     if len(field.xyz) == len(xyz0) and np.allclose(field.xyz, xyz0, atol=1e-6, rtol=0):
         return np.arange(len(xyz0))
-    dist, idx = cKDTree(field.xyz - origin).query(xyz0 - origin, distance_upper_bound=1e-3)
-    return np.where(np.isfinite(dist), idx, -1)
+    return match_points(field.xyz, xyz0, 1e-3)
 
 
 def _take(field: PairField, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -205,7 +217,6 @@ def observations(out: Path, records: dict, xyz0: np.ndarray, n: int):
     reference normals, the direct pairs' own vectors (N, n, 3), normal distances and their
     LoD95 (N, n) and the share of points each consecutive pair reached."""
     pairs = series_pairs(n + 1)
-    origin = xyz0.min(axis=0)
     N = len(xyz0)
     d, cov = np.full((N, len(pairs), 3), np.nan), np.full((N, len(pairs), 3, 3), np.nan)
     normal, direct = None, np.full((N, n, 3), np.nan)
@@ -215,22 +226,19 @@ def observations(out: Path, records: dict, xyz0: np.ndarray, n: int):
     for i in range(1, n + 1):
         p = pairs.index((0, i))
         field = read_pair(out / records[(0, i)]["folder"])
-        idx = _on_reference(field, xyz0, origin)
+        idx = _on_reference(field, xyz0)
         d[:, p], cov[:, p] = _take(field, idx)
         at = idx[idx >= 0]
         direct[idx >= 0, i - 1] = field.vector[at]
         distance[idx >= 0, i - 1], lod[idx >= 0, i - 1] = field.distance[at], field.lod[at]
         if normal is None:
             normal = np.full((N, 3), np.nan)
-            normal[idx >= 0] = field.normal[idx[idx >= 0]]
+            normal[idx >= 0] = field.normal[at]
         if i >= 2:
             q = pairs.index((i - 1, i))
             step = read_pair(out / records[(i - 1, i)]["folder"])
             radius = LOOKUP_RESOLUTIONS * records[(i - 1, i)]["mean_resolution_m"]
-            dist, idx = cKDTree(step.xyz - origin).query(pos - origin,
-                                                        distance_upper_bound=radius)
-            idx = np.where(np.isfinite(dist), idx, -1)
-            d[:, q], cov[:, q] = _take(step, idx)
+            d[:, q], cov[:, q] = _take(step, match_points(step.xyz, pos, radius))
             reached[pair_name(i - 1, i)] = float(np.mean(np.isfinite(d[:, q]).all(1)))
             chained = pos + np.where(_full(d[:, q], cov[:, q])[:, None], d[:, q], 0.0)
         else:
@@ -245,7 +253,7 @@ def _full(d: np.ndarray, cov: np.ndarray) -> np.ndarray:
     ok = np.isfinite(d).all(1) & np.isfinite(cov).all((1, 2))
     out = np.zeros(len(d), bool)
     if ok.any():
-        out[ok] = np.linalg.eigvalsh(cov[ok])[:, -1] < 1e4
+        out[ok] = np.linalg.eigvalsh(cov[ok])[:, -1] < DETERMINED_LIMIT
     return out
 
 

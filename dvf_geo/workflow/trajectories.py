@@ -30,15 +30,15 @@ from ..dimensions import DETERMINED_LIMIT, FREE_VARIANCE
 #: whitened design, correlation and Cholesky factor of 3m rows), so the chunk shrinks as the
 #: series grows and the peak stays bounded whatever the number of points.
 CHUNK_BYTES = 128 * 2**20
+#: The largest shared share ρ (at 1 the model is singular).
+MAX_SHARE = 0.9
+#: Closure tests around each point that set its local variance factor.
+LOCAL_TESTS = 200
 
 
 def chunk_points(m: int) -> int:
     """Points adjusted at once for ``m`` pairs."""
     return max(500, CHUNK_BYTES // (430 * m * m))
-#: The largest shared share ρ (at 1 the model is singular).
-MAX_SHARE = 0.9
-#: Closure tests around each point that set its local variance factor.
-LOCAL_TESTS = 200
 
 
 def series_pairs(n_epochs: int) -> list[tuple[int, int]]:
@@ -250,6 +250,15 @@ def _adjust_chunk(d, cov, pairs, n, times, share, with_rates=True):
     return out
 
 
+def _chunks(d, cov, pairs, times, share, with_rates=True):
+    """(slice, :func:`_adjust_chunk` output) over chunks of at most :func:`chunk_points`."""
+    step = chunk_points(len(pairs))
+    for s in range(0, len(d), step):
+        sl = slice(s, s + step)
+        yield sl, _adjust_chunk(d[sl], cov[sl], pairs, len(times) - 1, times, share,
+                                with_rates)
+
+
 def adjust(d: np.ndarray, cov: np.ndarray, pairs: list[tuple[int, int]], times: np.ndarray,
            share: float) -> Trajectories:
     """Adjust every point's history.
@@ -269,10 +278,7 @@ def adjust(d: np.ndarray, cov: np.ndarray, pairs: list[tuple[int, int]], times: 
     v, cv, a, ca = (np.full((N, 3), np.nan), np.full((N, 3, 3), np.nan),
                     np.full((N, 3), np.nan), np.full((N, 3, 3), np.nan))
     t2, dof = np.zeros(N), np.zeros(N, np.int64)
-    step = chunk_points(len(pairs))
-    for s in range(0, N, step):
-        sl = slice(s, s + step)
-        o = _adjust_chunk(d[sl], cov[sl], pairs, n, times, share)
+    for sl, o in _chunks(d, cov, pairs, times, share):
         f = np.where(fails(o["chi2"], o["dof"]), o["chi2"] / np.maximum(o["dof"], 1), 1.0)
         blocks = o["cov_full"].reshape(-1, n, 3, n, 3)
         x[sl] = o["x"]
@@ -315,10 +321,8 @@ def estimate_components(d: np.ndarray, cov: np.ndarray, pairs: list[tuple[int, i
     idx = rng.choice(len(d), min(sample, len(d)), replace=False)
     d, cov = d[idx], cov[idx]
     best = (-np.inf, 0.0, None)
-    step = chunk_points(len(pairs))
     for rho in np.linspace(0.0, MAX_SHARE, 7):
-        parts = [_adjust_chunk(d[s:s + step], cov[s:s + step], pairs, n, times, rho,
-                               with_rates=False) for s in range(0, len(d), step)]
+        parts = [o for _, o in _chunks(d, cov, pairs, times, rho, with_rates=False)]
         o = {k: np.concatenate([q[k] for q in parts]) for k in ("chi2", "dof", "logdet")}
         ok = o["dof"] > 0
         if not ok.any():

@@ -234,28 +234,35 @@ def test_styles_applied(estimate):
             assert prop.isActive() and flag in prop.expressionString(), details.name
 
 
-def test_action_opens_estimate_dialog(plugin):
-    """The toolbar button opens Processing's real dialog of the Estimate algorithm."""
+def when_shown(kind, act):
+    """Call ``act`` with the first visible widget of ``kind`` once one is shown (looked for
+    every 100 ms): a modal dialog returns to the test only when it closes."""
     from qgis.PyQt.QtCore import QTimer
     from qgis.PyQt.QtWidgets import QApplication
 
-    seen = {}
+    def look():
+        shown = [w for w in QApplication.allWidgets() if isinstance(w, kind) and w.isVisible()]
+        if shown:
+            act(shown[0])
+        else:                                  # not shown yet: look again
+            QTimer.singleShot(100, look)
 
+    QTimer.singleShot(100, look)
+
+
+def test_action_opens_estimate_dialog(plugin):
+    """The toolbar button opens Processing's real dialog of the Estimate algorithm."""
     from processing.gui.AlgorithmDialog import AlgorithmDialog
 
-    def inspect_and_close():
-        shown = [w for w in QApplication.allWidgets()
-                 if isinstance(w, AlgorithmDialog) and w.isVisible()]
-        if not shown:                          # not shown yet: look again
-            QTimer.singleShot(100, inspect_and_close)
-            return
-        dialog = shown[0]
+    seen = {}
+
+    def inspect_and_close(dialog):
         seen["algorithm"] = dialog.algorithm().id()
         seen["title"] = dialog.windowTitle()
         seen["parent"] = dialog.parent()
         dialog.reject()
 
-    QTimer.singleShot(100, inspect_and_close)
+    when_shown(AlgorithmDialog, inspect_and_close)
     plugin.action.trigger()                    # returns when the modal dialog closes
     assert seen["algorithm"] == "dvfgeo:estimate"
     assert "Estimate displacement field" in seen["title"]
@@ -477,12 +484,10 @@ def test_series_style_is_time_enabled(plugin, epochs, tmp_path):
     assert layer.renderer().classAttribute() == "magnitude"
 
 
-
 def test_series_dialog_takes_files(plugin, epochs):
     """In the real dialog, the files parameter's "Add File(s)…" takes arbitrary LAZ files
     (no point cloud layers needed: Debian's QGIS 3.22 cannot make them)."""
     from processing.gui.AlgorithmDialog import AlgorithmDialog
-    from qgis.PyQt.QtCore import QTimer
     from qgis.PyQt.QtWidgets import (
         QApplication,
         QDialogButtonBox,
@@ -503,19 +508,13 @@ def test_series_dialog_takes_files(plugin, epochs):
                      if w.metaObject().className() == "QgsProcessingMultipleInputPanelWidget")
         buttons = {b.text(): b for b in panel.findChildren(QPushButton)}
 
-        def pick_files():
-            shown = [w for w in QApplication.topLevelWidgets()
-                     if isinstance(w, QFileDialog) and w.isVisible()]
-            if not shown:                      # not shown yet: look again
-                QTimer.singleShot(100, pick_files)
-                return
-            chooser = shown[0]
+        def pick_files(chooser):
             chooser.setDirectory(str(Path(files[0]).parent))
             chooser.findChild(QLineEdit, "fileNameEdit").setText(
                 " ".join(f'"{Path(f).name}"' for f in files))
             chooser.findChild(QDialogButtonBox).button(QDialogButtonBox.Open).click()
 
-        QTimer.singleShot(100, pick_files)
+        when_shown(QFileDialog, pick_files)
         next(b for t, b in buttons.items() if t.startswith("Add File")).click()  # modal
         buttons["OK"].click()
         QApplication.processEvents()

@@ -15,6 +15,7 @@ from dvf_geo.dimensions import within_95
 from dvf_geo.errors import InputError, OutputExistsError
 from dvf_geo.io import read_points, write_points
 from dvf_geo.products.compare import compare
+from dvf_geo.products.compare_series import epoch_field
 from dvf_geo.products.laz import read_dvf
 from dvf_geo.simulate import Preset, simulate
 from dvf_geo.workflow.series import series
@@ -38,11 +39,7 @@ def done(scene, tmp_path_factory):
 
 
 def _cumulative(cloud, i):
-    d = np.column_stack([cloud.dims[f"E{i}Displacement{c}"] for c in "XYZ"]).astype(float)
-    cov = np.empty((len(d), 3, 3))
-    for k, (a, b) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
-        name = f"E{i}Cov{'XYZ'[a]}{'XYZ'[b]}"
-        cov[:, a, b] = cov[:, b, a] = cloud.dims[name]
+    d, _, cov = epoch_field(cloud, i)
     return d, cov
 
 
