@@ -1,8 +1,9 @@
 """Benchmark ``dvfgeo series`` (issue 23) on simulated series not used for tuning.
 
 For each (preset, seed, epochs): simulate the series (``--n-epochs``), run ``dvfgeo series``
-in a child process that is killed once the first pairs have finished, run it again (the
-resume: the pairs recomputed are counted), then score against the truth of every epoch:
+on all epochs but the last in a child process that is killed once the first pairs have
+finished, run it again (the resume: the pairs recomputed are counted), append the last epoch
+(the same folder, ``--overwrite``: timed), then score against the truth of every epoch:
 
 - accurate coverage (share of E0's points whose vector is within one mean scan resolution of
   the cumulative truth) and calibration (share of vectors whose error lies in their 95 %
@@ -10,7 +11,10 @@ resume: the pairs recomputed are counted), then score against the truth of every
 - per region at the last epoch;
 - the closure: the share of the points with direct and chained estimates whose joint test
   passes, and whether the points that fail have a truly wrong pair;
-- time per added epoch (its two pairs and the adjustment) against two pairwise runs;
+- time per added epoch against two pairwise runs (``dvfgeo run`` of the direct and the
+  consecutive pair of the last epoch, with their products, timed in the same session): the
+  append's wall time, and the marginal cost (its two pairs plus the growth of the series'
+  own work from n-1 to n epochs);
 - M3C2 (py4dgeo) on the last direct pair: its normal distances' accuracy against the truth's
   normal component, beside the series' normal distances at the last epoch.
 
@@ -23,6 +27,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import multiprocessing as mp
 import time
@@ -36,17 +41,24 @@ from dvf_geo.products.laz import read_dvf
 from dvf_geo.simulate import simulate
 from dvf_geo.workflow.run import run
 from dvf_geo.workflow.series import series
-from dvf_geo.workflow.series_inputs import read_manifest
+from dvf_geo.workflow.series_inputs import Series, read_manifest
 
 
-def _series_child(manifest: str, out: str) -> None:
-    series(read_manifest(manifest), out, log=lambda m: None)
+def _first(scene: Path, k: int) -> Series:
+    """The scene's series of its first ``k`` epochs."""
+    spec = read_manifest(scene / "epochs.csv")
+    return dataclasses.replace(spec, epochs=spec.epochs[:k])
 
 
-def run_with_kill(scene: Path, out: Path, kill_after_pairs: int) -> dict:
-    """Run the series, kill it after ``kill_after_pairs`` finished pairs, resume it."""
+def _series_child(scene: str, k: int, out: str) -> None:
+    series(_first(Path(scene), k), out, log=lambda m: None)
+
+
+def run_with_kill(scene: Path, k: int, out: Path, kill_after_pairs: int) -> dict:
+    """Run the series of the first ``k`` epochs, kill it after ``kill_after_pairs``
+    finished pairs, resume it."""
     ctx = mp.get_context("spawn")
-    p = ctx.Process(target=_series_child, args=(str(scene / "epochs.csv"), str(out)))
+    p = ctx.Process(target=_series_child, args=(str(scene), k, str(out)))
     p.start()
     while p.is_alive():
         done = len(list(out.glob("pairs/*/run.json")))
@@ -58,9 +70,28 @@ def run_with_kill(scene: Path, out: Path, kill_after_pairs: int) -> dict:
     p.join()
     finished = len(list(out.glob("pairs/*/run.json")))
     t0 = time.perf_counter()
-    info = series(read_manifest(scene / "epochs.csv"), out, log=lambda m: None)
+    info = series(_first(scene, k), out, log=lambda m: None)
     return {"info": info, "killed_with_finished_pairs": finished,
             "resume_wall_s": time.perf_counter() - t0}
+
+
+def append_last(scene: Path, out: Path) -> dict:
+    """Append the last epoch to the series in ``out``; the wall time."""
+    t0 = time.perf_counter()
+    info = series(read_manifest(scene / "epochs.csv"), out, overwrite=True, log=lambda m: None)
+    return {"info": info, "append_wall_s": time.perf_counter() - t0}
+
+
+def pairwise(scene: Path, root: Path, n: int) -> dict:
+    """Wall time of ``dvfgeo run`` (all its products) on the two new pairs of epoch n."""
+    out = {}
+    for a in (0, n - 1):
+        folder = root / f"E{a}-E{n}"
+        t0 = time.perf_counter()
+        run(scene / f"epochs/E{a}.laz", scene / f"epochs/E{n}.laz", folder, overwrite=True,
+            log=lambda m: None)
+        out[f"E{a}-E{n}"] = time.perf_counter() - t0
+    return out
 
 
 def scores(d: np.ndarray, cov: np.ndarray, truth: np.ndarray, res: float,
@@ -154,25 +185,29 @@ def main() -> None:
             simulate(scene, args.preset, seed, images=args.images, n_epochs=n_epochs)
             print(f"simulated {scene} in {time.perf_counter() - t0:.0f} s", flush=True)
         out = root / f"series-{args.preset}-{seed}-{n_epochs}"
-        if (out / "series.json").exists():
-            info = json.loads((out / "series.json").read_text())
-            kill = {"info": info, "killed_with_finished_pairs": None, "resume_wall_s": None}
-        else:
-            kill = run_with_kill(scene, out, args.kill_after)
-        info = kill["info"]
+        n = n_epochs - 1
+        kill = run_with_kill(scene, n_epochs - 1, out, args.kill_after)
+        first = kill["info"]
+        appended = append_last(scene, out)
+        info = appended["info"]
         ev = evaluate_series(scene, out, info)
         pair_s = {p["name"]: p["total_s"] for p in info["pairs"]}
-        n = n_epochs - 1
-        added = [pair_s[f"E0-E{i}"] + pair_s[f"E{i - 1}-E{i}"] for i in range(2, n + 1)]
+        own = {k: i["timings_s"]["total"] - i["timings_s"]["pairs"]
+               for k, i in (("first", first), ("all", info))}
+        two = pairwise(scene, root / f"pairwise-{args.preset}-{seed}-{n_epochs}", n)
+        new_pairs = pair_s[f"E0-E{n}"] + pair_s[f"E{n - 1}-E{n}"]
         res = info["pairs"][0]["mean_resolution_m"]
         results[spec] = {
             **ev, "m3c2_last": m3c2_last(scene, out, n, res),
-            "pairs_recomputed_on_resume": info["pairs_computed"],
+            "pairs_recomputed_on_resume": first["pairs_computed"],
             "pairs_finished_before_kill": kill["killed_with_finished_pairs"],
+            "pairs_computed_on_append": info["pairs_computed"],
             "pair_seconds": pair_s, "adjust_s": info["timings_s"].get("adjust"),
-            "series_s_excluding_pairs": info["timings_s"]["total"]
-            - info["timings_s"]["pairs"],
-            "added_epoch_s": added, "mean_resolution_m": res}
+            "series_own_s": own, "series_timings_s": info["timings_s"],
+            "append_wall_s": appended["append_wall_s"],
+            "marginal_epoch_s": new_pairs + own["all"] - own["first"],
+            "two_pairwise_runs_s": two, "two_pairwise_total_s": sum(two.values()),
+            "mean_resolution_m": res}
         print(json.dumps({spec: results[spec]}, indent=1), flush=True)
     (root / "results.json").write_text(json.dumps(results, indent=1))
 

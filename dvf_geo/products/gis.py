@@ -9,6 +9,7 @@ minimum corner.
 from __future__ import annotations
 
 import os
+import warnings
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -169,8 +170,11 @@ def write_layers(path: str | os.PathLike, layers: dict, geometry_types: dict[str
     with atomic_path(path, suffix=".tmp.gpkg") as tmp:
         tmp.unlink(missing_ok=True)
         for name, frame in layers.items():
-            pyogrio.write_dataframe(frame, tmp, layer=name, driver="GPKG",
-                                    geometry_type=geometry_types[name], promote_to_multi=False)
+            with warnings.catch_warnings():     # pyarrow reads UTC date-times the old way
+                warnings.filterwarnings("ignore", "Series.values returning an ndarray")
+                pyogrio.write_dataframe(frame, tmp, layer=name, driver="GPKG",
+                                        geometry_type=geometry_types[name],
+                                        promote_to_multi=False, use_arrow=True)
         if styles:
             geometry_column = pyogrio.read_info(tmp, layer=next(iter(layers)))["geometry_name"]
             pyogrio.write_dataframe(_styles_frame(styles, geometry_column), tmp,

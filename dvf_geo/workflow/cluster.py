@@ -2,21 +2,26 @@
 
 Tasks already stored under the run's fingerprint are not run again. On Dask, a task is
 retried when it raises and re-run elsewhere when its worker dies (Dask's
-``allowed-failures``); a tile that still fails is recorded as failed and the run goes on.
+``allowed-failures``); a tile whose workers keep dying (out of memory) is estimated again in
+halves (:mod:`.split`); a tile that still fails is recorded as failed and the run goes on.
 """
 
 from __future__ import annotations
 
 import logging
 import os
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from ..errors import output_fault
+from .split import join_parts, split_task
 from .tasks import TileTask, run_task, stored_record
 
 OnDone = Callable[[TileTask, dict], None]
+#: A local cluster's further attempts of a task whose worker died, before it is halved.
+ALLOWED_FAILURES = 1
 
 
 class TileProgress:
@@ -59,7 +64,8 @@ def omp_threads() -> str:
 
 def local_cluster(workers: int, memory_limit: str = "auto"):
     """A local Dask cluster of single-threaded worker processes whose OpenMP thread count is
-    this process's.
+    this process's. A task whose worker dies is tried on another worker once
+    (:data:`ALLOWED_FAILURES`); if that one dies too, the tile is halved (:mod:`.split`).
 
     Cut pursuit splits its work by OpenMP thread, so the partition depends on their number:
     with the same count, a Dask run equals the sequential one. (Dask's nanny sets
@@ -68,7 +74,8 @@ def local_cluster(workers: int, memory_limit: str = "auto"):
     import dask
     from dask.distributed import LocalCluster
 
-    with dask.config.set({"distributed.nanny.pre-spawn-environ.OMP_NUM_THREADS": _OMP}):
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.OMP_NUM_THREADS": _OMP,
+                          "distributed.scheduler.allowed-failures": ALLOWED_FAILURES}):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                             memory_limit=memory_limit, dashboard_address=":0",
                             silence_logs=logging.ERROR, env={"OMP_NUM_THREADS": _OMP})
@@ -83,6 +90,18 @@ def _stop_on_output_fault(exc: BaseException, task: TileTask) -> None:
     fault = output_fault(exc, os.path.dirname(task.work))
     if fault is not None:
         raise fault from None
+
+
+def _killed(exc: BaseException) -> bool:
+    """Whether a task failed because its worker process died (Dask's KilledWorker)."""
+    return type(exc).__name__ == "KilledWorker"
+
+
+def _name(task: TileTask) -> str:
+    """A tile's name in messages: its index, and its part for the parts of a split."""
+    parts = [str(int(p.split("-")[0].removeprefix("tile_"))) for p in Path(task.work).parts
+             if p.endswith("-parts")]
+    return ".".join([*parts, str(task.tile.index)]) if parts else f"{task.tile.index:04d}"
 
 
 def _failed(exc: BaseException) -> dict:
@@ -161,24 +180,55 @@ def _dask(todo: list[TileTask], on_done: OnDone, tracker: TileProgress, log,
         n = len(client.scheduler_info()["workers"])
         tracker.parallel = max(1, n)
         log(f"Dask: {n} worker(s), dashboard {client.dashboard_link}")
-        futures = {}
-        for task in todo:
-            key = f"dvfgeo-tile-{task.tile.index:04d}-{task.fingerprint}"
+        futures, parents = {}, {}
+        pending = as_completed()
+
+        def submit(task: TileTask, parent=None) -> None:
+            key = f"dvfgeo-tile-{_name(task)}-{task.fingerprint}"
             fut = client.submit(run_task, task, key=key, retries=retries, pure=False)
-            futures[fut] = task
-        for fut in as_completed(list(futures)):
-            task = futures[fut]
+            futures[fut], parents[fut] = task, parent
+            pending.add(fut)
+
+        for task in todo:
+            submit(task)
+        split = 0
+        for fut in pending:
+            task, parent = futures.pop(fut), parents.pop(fut)
             try:
                 rec = fut.result()
             except Exception as exc:  # after Dask's retries: recorded, the run goes on
                 _stop_on_output_fault(exc, task)
+                parts = split_task(task) if _killed(exc) else None
+                if parts is not None:    # its worker died (out of memory?): halve it
+                    log(f"tile {_name(task)}: its worker was killed (out of memory?); "
+                        "retrying it in 2 parts")
+                    split += 1
+                    group = {"task": task, "parent": parent, "parts": parts, "records": {}}
+                    for part in parts:
+                        submit(part, group)
+                    fut.release()
+                    continue
                 rec = _failed(exc)
-            on_done(task, rec)
-            tracker.finished(rec, _seconds(rec))
             fut.release()
+            while parent is not None:    # a part: join its tile once all parts are in
+                parent["records"][task.tile.index] = rec
+                if len(parent["records"]) < len(parent["parts"]):
+                    break
+                task = parent["task"]
+                try:
+                    rec = join_parts(task, parent["parts"], [
+                        parent["records"][p.tile.index] for p in parent["parts"]])
+                except Exception as exc:  # noqa: BLE001 - the tile fails, the run goes on
+                    _stop_on_output_fault(exc, task)
+                    rec = _failed(exc)
+                parent = parent["parent"]
+            else:
+                on_done(task, rec)
+                tracker.finished(rec, _seconds(rec))
         return {"executor": "dask", "scheduler": scheduler or "local", "workers": n,
                 "omp_threads": omp if cluster is not None else None,
-                "dashboard": client.dashboard_link, "failed": tracker.failed}
+                "dashboard": client.dashboard_link, "failed": tracker.failed,
+                "tiles_split": split}
     finally:
         client.close()
         if cluster is not None:

@@ -24,7 +24,7 @@ from ..dimensions import (
 from ..io.las import LasStreamWriter
 from ..products.gis import DEFAULT_ARROWS, FieldLayers
 from ..resolution import mean_resolution, voxel_keys
-from .tasks import TileTask, load_result, read_core
+from .tasks import TileTask, empty_result, load_result, read_core
 
 #: Extra dimensions of displacements.laz beyond the contract's, with their types.
 EXTRA_DIMS = {"DVFPatch": np.int32, "DVFMADD": np.float32, "DVFResidual": np.float32,
@@ -46,15 +46,6 @@ _SOURCE_FIELDS = {"DVFPatch": "patch", "DVFMADD": "madd", "DVFResidual": "residu
                   "DVFInliers": "inliers", "DVFImage": "image"}
 
 
-def _empty(n: int) -> dict[str, np.ndarray]:
-    return {"displacement": np.full((n, 3), np.nan), "level": np.zeros(n, np.uint8),
-            "patch": np.full(n, -1), "madd": np.full(n, np.nan), "residual": np.full(n, np.nan),
-            "inliers": np.full(n, np.nan), "image": np.zeros(n, np.uint8),
-            "covariance": np.full((n, 6), np.nan), "normal": np.full((n, 3), np.nan),
-            "normal_distance": np.full(n, np.nan), "normal_variance": np.full(n, np.nan)}
-
-
-
 def coverage_resolution(records: dict[int, dict]) -> float | None:
     """The mean scan resolution of the source: the tiles' values weighted by core points."""
     res = [(r["resolution"], r["core_points"]) for r in records.values()
@@ -66,7 +57,7 @@ def coverage_resolution(records: dict[int, dict]) -> float | None:
 
 
 def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points: int,
-          progress=None, log=None) -> dict:
+          progress=None, log=None, gpkg: bool = True) -> dict:
     """Write the products from the stored tile results; return the run's counts.
 
     Parameters
@@ -79,13 +70,15 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
         Output folder.
     max_points
         Most points in the GeoPackage's point layer (shared among tiles by estimates).
+    gpkg
+        Write ``displacements.gpkg`` too (False: only ``displacements.laz``).
 
     Returns
     -------
     dict
         ``source_points``, ``estimated_points``, ``per_level``, ``mean_resolution_m``,
         ``coverage``, ``normal_points``, ``normal_coverage`` and ``gpkg`` (see
-        :meth:`FieldLayers.write`).
+        :meth:`FieldLayers.write`; None without ``gpkg``).
     """
     progress = progress or (lambda s, f: None)
     estimated = sum(r.get("estimated", 0) for r in records.values()) or 1
@@ -106,7 +99,7 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
                 res = mean_resolution(cloud.xyz, 100_000)
             data = load_result(task, cloud.xyz, log) \
                 if records[task.tile.index].get("status") == "done" else None
-            data = data or _empty(len(cloud))
+            data = data or empty_result(len(cloud))
             dims = dvf_dimensions(data["displacement"], data["level"])
             vectors = np.column_stack([dims[f"Displacement{c}"] for c in "XYZ"])
             unc = uncertainty_dimensions(vectors, data["covariance"], data["normal"],
@@ -126,13 +119,15 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
             writer.write(cloud, dims | unc | extra)
             level = dims["DVFLevel"]
             est = int((level > 0).sum())
-            columns = {GPKG_COLUMNS[n]: v for n, v in (extra | unc).items() if n in GPKG_COLUMNS}
-            columns["sigma_max"] = largest_sigma(unc)
-            layers.add(cloud.xyz, data["displacement"], level, columns,
-                       max(1, int(np.ceil(max_points * est / estimated))),
-                       arrows=max(1, int(np.ceil(DEFAULT_ARROWS * est / estimated))),
-                       normal_max_points=max(1, int(np.ceil(max_points * len(cloud)
-                                                            / core_points))))
+            if gpkg:
+                columns = {GPKG_COLUMNS[n]: v for n, v in (extra | unc).items()
+                           if n in GPKG_COLUMNS}
+                columns["sigma_max"] = largest_sigma(unc)
+                layers.add(cloud.xyz, data["displacement"], level, columns,
+                           max(1, int(np.ceil(max_points * est / estimated))),
+                           arrows=max(1, int(np.ceil(DEFAULT_ARROWS * est / estimated))),
+                           normal_max_points=max(1, int(np.ceil(max_points * len(cloud)
+                                                                / core_points))))
             n_points += len(cloud)
             per_level += np.bincount(level, minlength=4)[:4]
             if res is not None and len(cloud):
@@ -141,8 +136,9 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
                 keys_valid.append(np.unique(keys[level > 0]))
                 keys_normal.append(np.unique(keys[np.isfinite(unc["DVFNormalDistance"])]))
             n_normal += int(np.isfinite(unc["DVFNormalDistance"]).sum())
-    progress("merge: GeoPackage", 0.99)
-    gpkg = layers.write(out / "displacements.gpkg")
+    if gpkg:
+        progress("merge: GeoPackage", 0.99)
+    written = layers.write(out / "displacements.gpkg") if gpkg else None
     union = lambda parts: len(np.unique(np.concatenate(parts))) if parts else 0  # noqa: E731
     return {"source_points": n_points, "estimated_points": int(per_level[1:].sum()),
             "per_level": {str(k): int(per_level[k]) for k in (1, 2, 3)},
@@ -150,4 +146,4 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
             "coverage": union(keys_valid) / max(union(keys_all), 1),
             "normal_points": n_normal,
             "normal_coverage": union(keys_normal) / max(union(keys_all), 1),
-            "gpkg": gpkg}
+            "gpkg": written}

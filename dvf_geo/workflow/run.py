@@ -117,7 +117,7 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
         progress=silent, log=print, source_images=None, source_cameras=None,
         target_images=None, target_cameras=None, workers: int | None = None,
         scheduler: str | None = None, worker_memory: str = "auto", copc: bool = False,
-        memory: str = "auto") -> dict:
+        memory: str = "auto", gpkg: bool = True) -> dict:
     """Estimate the displacement field from ``source`` to ``target`` into ``out``.
 
     Parameters
@@ -149,6 +149,9 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
     memory
         Memory budget of the run, all processes together (e.g. ``"8GB"``; ``"auto"``: a
         share of the machine's memory; see :mod:`.memory`).
+    gpkg
+        Write ``displacements.gpkg`` (False: a series' pairs, whose fields only the series
+        reads).
 
     Returns
     -------
@@ -219,7 +222,7 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
         with output_faults(out), staged_products(out, PRODUCTS) as stage:
             with timer.stage("write"):
                 counts = merge(tasks, records, stage, GPKG_MAX_POINTS,
-                               lambda s, f: progress(s, 0.9 + 0.09 * f), log)
+                               lambda s, f: progress(s, 0.9 + 0.09 * f), log, gpkg)
                 if copc:
                     from ..io.copc import prepare_copc
 
@@ -227,7 +230,7 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
                     prepare_copc(stage / "displacements.laz", stage / "displacements.copc.laz",
                                  True)
             tiles = [{**t.tile.to_dict(), **records[t.tile.index]} for t in tasks]
-            gpkg = counts.pop("gpkg")
+            layers = counts.pop("gpkg")
             info = {
                 **_header(source, target, cfg, method, mode, image_record, timer),
                 "execution": execution,
@@ -240,7 +243,7 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
                 "coverage": counts["coverage"],
                 "normal_coverage": counts["normal_coverage"],
                 "tiles": tiles,
-                "gpkg": _gpkg_record(gpkg),
+                "gpkg": _gpkg_record(layers) if layers else None,
             }
             write_json(stage / "run.json", info)
         progress("done", 1.0)

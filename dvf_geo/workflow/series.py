@@ -116,7 +116,7 @@ def run_pair(epochs: tuple[Epoch, ...], a: int, b: int, out: Path, cfg: RunConfi
     img = {} if not images else {"source_images": ea.images, "source_cameras": ea.cameras,
                                  "target_images": eb.images, "target_cameras": eb.cameras}
     info = run(ea.file, eb.file, folder, pcfg, overwrite=done and not same,
-               progress=progress, log=log, **img, **execution)
+               progress=progress, log=log, gpkg=False, **img, **execution)
     return rec | {"status": "computed", "total_s": info["timings_s"]["total"],
                   "mean_resolution_m": info["mean_resolution_m"], "mode": info["mode"]}
 
@@ -252,8 +252,11 @@ def _full(d: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """Observations that determine all three directions."""
     ok = np.isfinite(d).all(1) & np.isfinite(cov).all((1, 2))
     out = np.zeros(len(d), bool)
-    if ok.any():
-        out[ok] = np.linalg.eigvalsh(cov[ok])[:, -1] < DETERMINED_LIMIT
+    trace = np.trace(np.where(ok[:, None, None], cov, np.inf), axis1=1, axis2=2)
+    out[trace < DETERMINED_LIMIT] = True          # the trace bounds every eigenvalue
+    look = ok & ~out
+    if look.any():
+        out[look] = np.linalg.eigvalsh(cov[look])[:, -1] < DETERMINED_LIMIT
     return out
 
 

@@ -35,6 +35,15 @@ FIELDS = ("displacement", "level", "patch", "madd", "residual", "inliers", "imag
 MIN_TILE_POINTS = 50
 
 
+def empty_result(n: int) -> dict[str, np.ndarray]:
+    """The per-point results of n points without any estimate."""
+    return {"displacement": np.full((n, 3), np.nan), "level": np.zeros(n, np.uint8),
+            "patch": np.full(n, -1), "madd": np.full(n, np.nan), "residual": np.full(n, np.nan),
+            "inliers": np.full(n, np.nan), "image": np.zeros(n, np.uint8),
+            "covariance": np.full((n, 6), np.nan), "normal": np.full((n, 3), np.nan),
+            "normal_distance": np.full(n, np.nan), "normal_variance": np.full(n, np.nan)}
+
+
 @dataclass(frozen=True)
 class ImageFolders:
     """Where both epochs' images and COLMAP models are (workers load them themselves)."""
@@ -166,13 +175,19 @@ def run_task(task: TileTask, progress=None) -> dict:
         rec |= {"estimated": int((est.level[core] > 0).sum()), "resolution": est.resolution,
                 "stats": est.stats}
     rec["timings_s"] = timer.to_dict()
+    store_result(task, data, rec, src.xyz[core])
+    return rec
+
+
+def store_result(task: TileTask, data: dict, rec: dict, core_xyz: np.ndarray) -> None:
+    """Store a tile's per-point results and record (atomically), with the run's
+    fingerprint, a checksum of its core points and a digest of it all."""
     rec["fingerprint"], rec["tile"] = task.fingerprint, task.tile.index
-    data["checksum"] = np.array(_checksum(src.xyz[core]))
+    data["checksum"] = np.array(_checksum(core_xyz))
     data["record"] = np.array(json.dumps(rec, default=float))
     data["digest"] = np.array(_digest(data))
     with atomic_path(task.result, suffix=".tmp.npz") as tmp:  # numpy keeps .npz as is
         np.savez(tmp, **data)
-    return rec
 
 
 def _digest(data: dict) -> str:
@@ -209,7 +224,7 @@ def stored_record(task: TileTask, log=None) -> dict | None:
     if not task.result.exists():
         return None
     try:
-        rec, _ = _verified(task)
+        rec, _ = verified_result(task)
     except Exception as exc:  # noqa: BLE001 - whatever the damage, the tile is recomputed
         _discard(task, exc, log)
         return None
@@ -223,7 +238,7 @@ def _discard(task: TileTask, exc: Exception, log) -> None:
     task.result.unlink(missing_ok=True)
 
 
-def _verified(task: TileTask) -> tuple[dict, dict]:
+def verified_result(task: TileTask) -> tuple[dict, dict]:
     """A stored result's record and arrays after checking its digest, run and fields."""
     with np.load(task.result, allow_pickle=False) as stored:
         data = {k: stored[k] for k in stored.files}
@@ -252,11 +267,11 @@ def load_result(task: TileTask, core_xyz: np.ndarray,
     if not task.result.exists():
         return None
     try:
-        rec, data = _verified(task)
+        rec, data = verified_result(task)
     except Exception as exc:  # noqa: BLE001
         _discard(task, exc, log)
         run_task(task)
-        rec, data = _verified(task)
+        rec, data = verified_result(task)
     if rec.get("status") != "done":
         return None
     if str(data["checksum"]) != _checksum(core_xyz):

@@ -19,6 +19,7 @@ variances.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +35,10 @@ CHUNK_BYTES = 128 * 2**20
 MAX_SHARE = 0.9
 #: Closure tests around each point that set its local variance factor.
 LOCAL_TESTS = 200
+#: One point in this many has its local factor computed; the others take their nearest's.
+LOCAL_STEP = 8
+#: Threads that adjust chunks of points at once (numpy releases the GIL in them).
+THREADS = min(2, os.cpu_count() or 1)
 
 
 def chunk_points(m: int) -> int:
@@ -101,17 +106,26 @@ def fill_free(traj: Trajectories, direct: np.ndarray, weak: float) -> Trajectori
     fixes is not. Undetermined directions become free (FREE_VARIANCE); where the direct
     pair gave a vector they take its components."""
     finite = np.isfinite(traj.cov).all((-1, -2))
-    lam, V = np.linalg.eigh(np.where(finite[..., None, None], traj.cov, 0.0))
+    limit = min(weak, DETERMINED_LIMIT)
+    # a trace below the limit bounds every eigenvalue: nothing there is free
+    look = ~finite | ~(np.trace(np.where(finite[..., None, None], traj.cov, np.inf),
+                                axis1=-2, axis2=-1) < limit)
+    x, cov = traj.x.copy(), traj.cov.copy()
+    free = np.zeros(finite.shape + (3,), bool)
+    if look.any():
+        c, fin = traj.cov[look], finite[look]
+        lam, V = np.linalg.eigh(np.where(fin[..., None, None], c, 0.0))
+        has = np.isfinite(direct[look]).all(-1)
+        fr = ~fin[..., None] | (lam >= limit)
+        proj = np.einsum("kia,ka,kja->kij", V, fr, V)        # onto the free directions
+        xl = np.nan_to_num(traj.x[look])
+        x[look] = np.where(has[..., None], xl + np.einsum("kij,kj->ki", proj, np.where(
+            has[..., None], direct[look], 0.0) - xl), traj.x[look])
+        swap = fr.any(-1) & fin
+        lam = np.where(fr, FREE_VARIANCE, lam)
+        cov[look] = np.where(swap[..., None, None], np.einsum("kia,ka,kja->kij", V, lam, V), c)
+        free[look] = fr
     has = np.isfinite(direct).all(-1)
-    free = ~finite[..., None] | (lam >= min(weak, DETERMINED_LIMIT))
-    proj = np.einsum("nkia,nka,nkja->nkij", V, free, V)        # onto the free directions
-    x = np.nan_to_num(traj.x)
-    x = np.where(has[..., None], x + np.einsum("nkij,nkj->nki", proj, np.where(
-        has[..., None], direct, 0.0) - x), traj.x)
-    swap = free.any(-1) & finite
-    lam = np.where(free, FREE_VARIANCE, lam)
-    cov = np.where(swap[..., None, None], np.einsum("nkia,nka,nkja->nkij", V, lam, V),
-                   traj.cov)
     traj.x, traj.cov, traj.vector = x, cov, ~free.any(-1) | has
     return traj
 
@@ -119,7 +133,9 @@ def fill_free(traj: Trajectories, direct: np.ndarray, weak: float) -> Trajectori
 def local_factor(xyz: np.ndarray, traj: Trajectories, k: int = LOCAL_TESTS) -> np.ndarray:
     """Each point's variance factor relative to the series-wide one: the 95 % quantile of
     χ²/χ²_dof,0.95 over the closure tests of its ``k`` nearest tested points, at least 1
-    (1 where fewer than ``k`` points are tested).
+    (1 where fewer than ``k`` points are tested). The quantile is taken around every
+    :data:`LOCAL_STEP`-th point (a seeded sample) and each point takes its nearest one's:
+    ``k`` neighbours span many sample spacings, so the factor barely changes between them.
 
     The pairs' errors differ between kinds of ground (a slide, a smooth slope, stable
     rock); the closures around a point show where its 95 % region must be wider. It is
@@ -133,11 +149,14 @@ def local_factor(xyz: np.ndarray, traj: Trajectories, k: int = LOCAL_TESTS) -> n
     ratio = traj.chi2[tested] / chi2.ppf(0.95, traj.dof[tested])
     origin = xyz.min(axis=0)
     tree = cKDTree(xyz[tested] - origin)
-    out = np.empty(len(xyz))
-    for s in range(0, len(xyz), 20_000):
-        _, idx = tree.query(xyz[s:s + 20_000] - origin, k=k, workers=-1)
-        out[s:s + 20_000] = np.quantile(ratio[idx], 0.95, axis=1)
-    return np.maximum(out, 1.0)
+    rng = np.random.default_rng(0)
+    anchors = np.sort(rng.choice(len(xyz), max(1, len(xyz) // LOCAL_STEP), replace=False))
+    at = np.empty(len(anchors))
+    for s in range(0, len(anchors), 20_000):
+        _, idx = tree.query(xyz[anchors[s:s + 20_000]] - origin, k=k, workers=-1)
+        at[s:s + 20_000] = np.quantile(ratio[idx], 0.95, axis=1)
+    _, near = cKDTree(xyz[anchors] - origin).query(xyz - origin, workers=-1)
+    return np.maximum(at[near], 1.0)
 
 
 def scale(traj: Trajectories, f: np.ndarray) -> Trajectories:
@@ -187,17 +206,73 @@ def _sharing(pairs: list[tuple[int, int]]) -> np.ndarray:
     return S
 
 
+@dataclass
+class _Chunk:
+    """A chunk of points' observations in the pairs' eigenbases (whatever ρ): the whitened
+    design (N, 3m, 3n) and values (N, 3m), the whitened cross-correlation per unit of ρ
+    (N, 3m, 3m, zero diagonal) and the determined directions (N, 3m)."""
+
+    A: np.ndarray
+    y: np.ndarray
+    R1: np.ndarray
+    det: np.ndarray
+
+
+def _whitened(d, cov, pairs: list[tuple[int, int]], n: int) -> _Chunk:
+    """One chunk's :class:`_Chunk`."""
+    N, m = d.shape[:2]
+    y, V, inv, det = _whiten(d, cov)
+    # whitened design: row (p, j) = inv_pj v_pjᵀ Σ_k B_pk x_k
+    A = np.einsum("nmij,nmj,mk->nmjki", V, inv, _design(pairs, n)).reshape(N, 3 * m, 3 * n)
+    # in each pair's eigenbasis the cross-correlation of pairs p, q is s s ρ/2 V_pᵀV_q
+    R1 = np.einsum("nmia,nqib,mq->nmaqb", V, V, _sharing(pairs) / 2,
+                   optimize=True).reshape(N, 3 * m, 3 * m)
+    detv = det.reshape(N, 3 * m)
+    R1 *= detv[:, :, None] & detv[:, None, :]
+    R1[:, np.arange(3 * m), np.arange(3 * m)] = 0.0
+    return _Chunk(A, y.reshape(N, 3 * m), R1, detv)
+
+
+def _definite(M: np.ndarray, floor: float) -> np.ndarray:
+    """Whether each symmetric matrix's smallest eigenvalue exceeds ``floor``: a batched
+    Cholesky factorisation of M - floor·I that succeeds."""
+    A = M - floor * np.eye(M.shape[-1])
+    L = np.zeros_like(A)
+    ok = np.ones(len(M), bool)
+    for j in range(M.shape[-1]):
+        s = A[:, j, j] - np.einsum("nk,nk->n", L[:, j, :j], L[:, j, :j])
+        ok &= s > 0
+        L[:, j, j] = np.sqrt(np.where(s > 0, s, 1.0))
+        L[:, j + 1:, j] = (A[:, j + 1:, j] - np.einsum("nik,nk->ni", L[:, j + 1:, :j],
+                                                       L[:, j, :j])) / L[:, j, j, None]
+    return ok
+
+
 def _solve(normal: np.ndarray, rhs: np.ndarray):
     """Pseudo-inverse solution, covariance (free directions get FREE_VARIANCE), the number
     of determined directions and the log-determinant over them, of batched normal
-    equations."""
-    mu, W = np.linalg.eigh(normal)
-    det = mu > 1.0 / DETERMINED_LIMIT
-    inv = np.where(det, 1.0 / np.where(det, mu, 1.0), 0.0)
-    Wt = W.transpose(0, 2, 1)
-    sol = (W @ (inv[..., None] * (Wt @ rhs[..., None])))[..., 0]
-    cov = (W * np.where(det, inv, FREE_VARIANCE)[:, None, :]) @ Wt
-    return sol, cov, det.sum(1), np.where(det, np.log(np.where(det, mu, 1.0)), 0.0).sum(1)
+    equations. Fully determined systems are solved by Cholesky, the others in their
+    eigenbases."""
+    N, U = rhs.shape
+    full = _definite(normal, 1.0 / DETERMINED_LIMIT)
+    sol, cov = np.empty((N, U)), np.empty((N, U, U))
+    rank, logdet = np.full(N, U), np.empty(N)
+    if full.any():
+        L = np.linalg.cholesky(normal[full])
+        cov[full] = np.linalg.inv(normal[full])
+        sol[full] = (cov[full] @ rhs[full, :, None])[..., 0]
+        logdet[full] = 2 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(1)
+    rest = ~full
+    if rest.any():
+        mu, W = np.linalg.eigh(normal[rest])
+        det = mu > 1.0 / DETERMINED_LIMIT
+        inv = np.where(det, 1.0 / np.where(det, mu, 1.0), 0.0)
+        Wt = W.transpose(0, 2, 1)
+        sol[rest] = (W @ (inv[..., None] * (Wt @ rhs[rest, :, None])))[..., 0]
+        cov[rest] = (W * np.where(det, inv, FREE_VARIANCE)[:, None, :]) @ Wt
+        rank[rest] = det.sum(1)
+        logdet[rest] = np.where(det, np.log(np.where(det, mu, 1.0)), 0.0).sum(1)
+    return sol, cov, rank, logdet
 
 
 def _fit(At: np.ndarray, yt: np.ndarray, H: np.ndarray | None):
@@ -211,24 +286,16 @@ def _fit(At: np.ndarray, yt: np.ndarray, H: np.ndarray | None):
     return sol, cov, np.einsum("nm,nm->n", res, res), rank, logdet
 
 
-def _adjust_chunk(d, cov, pairs, n, times, share, with_rates=True):
-    """Adjust one chunk of points: see :func:`adjust`."""
-    N, m = d.shape[:2]
-    y, V, inv, det = _whiten(d, cov)
-    # whitened design: row (p, j) = inv_pj v_pjᵀ Σ_k B_pk x_k
-    B = _design(pairs, n)
-    A = np.einsum("nmij,nmj,mk->nmjki", V, inv, B).reshape(N, 3 * m, 3 * n)
-    yv = y.reshape(N, 3 * m)
-    VtV = V.transpose(0, 1, 3, 2)[:, :, None] @ V[:, None]           # (N, m, m, 3, 3)
-    R = (VtV * (_sharing(pairs) * share / 2)[None, :, :, None, None]).transpose(0, 1, 3, 2, 4)
-    detv = det.reshape(N, 3 * m)
-    R = R.reshape(N, 3 * m, 3 * m) * (detv[:, :, None] & detv[:, None, :])
-    R[:, np.arange(3 * m), np.arange(3 * m)] = 1.0
+def _adjust_chunk(w: _Chunk, times, share: float, with_rates: bool = True) -> dict:
+    """Adjust one chunk of points at the shared share ``share``: see :func:`adjust`."""
+    N, n = len(w.y), w.A.shape[-1] // 3
+    R = share * w.R1
+    R[:, np.arange(R.shape[1]), np.arange(R.shape[1])] = 1.0
     G = np.linalg.cholesky(R)
-    both = np.linalg.solve(G, np.concatenate([A, yv[..., None]], axis=-1))
+    both = np.linalg.solve(G, np.concatenate([w.A, w.y[..., None]], axis=-1))
     At, yt = both[..., :-1], both[..., -1]
     x, cx, t2, rank, logdet = _fit(At, yt, None)
-    dof = np.maximum(detv.sum(1) - rank, 0)
+    dof = np.maximum(w.det.sum(1) - rank, 0)
     out = {"x": x.reshape(N, n, 3), "cov_full": cx, "chi2": t2, "dof": dof,
            "logdet": 2 * np.log(np.diagonal(G, axis1=1, axis2=2)).sum(1) + logdet}
     if with_rates:
@@ -243,20 +310,36 @@ def _adjust_chunk(d, cov, pairs, n, times, share, with_rates=True):
             sol, c, t, r, _ = _fit(At, yt, H)
             # the model's misfit (a slide that accelerates is not linear) widens the rate's
             # uncertainty: a posteriori variance factor where it exceeds 1
-            f = np.maximum(1.0, t / np.maximum(detv.sum(1) - r, 1))
+            f = np.maximum(1.0, t / np.maximum(w.det.sum(1) - r, 1))
             k = 0 if name == "velocity" else 3
             out[name] = sol[:, k:k + 3]
             out[name + "_cov"] = c[:, k:k + 3, k:k + 3] * f[:, None, None]
     return out
 
 
-def _chunks(d, cov, pairs, times, share, with_rates=True):
-    """(slice, :func:`_adjust_chunk` output) over chunks of at most :func:`chunk_points`."""
-    step = chunk_points(len(pairs))
-    for s in range(0, len(d), step):
-        sl = slice(s, s + step)
-        yield sl, _adjust_chunk(d[sl], cov[sl], pairs, len(times) - 1, times, share,
-                                with_rates)
+def _slices(N: int, m: int) -> list[slice]:
+    """Chunks of the N points for m pairs: :func:`chunk_points` shared among the threads."""
+    step = max(500, chunk_points(m) // THREADS)
+    return [slice(s, s + step) for s in range(0, N, step)]
+
+
+def _mapped(fn, items):
+    """``fn`` over ``items`` on :data:`THREADS` threads (numpy's linear algebra releases
+    the GIL), in order; each item's result is independent of the others."""
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    if THREADS < 2 or len(items) < 2:
+        yield from map(fn, items)
+        return
+    with ThreadPoolExecutor(THREADS) as pool:
+        pending: deque = deque()
+        for item in items:                    # at most THREADS + 1 chunks in memory
+            pending.append(pool.submit(fn, item))
+            if len(pending) > THREADS:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
 
 
 def adjust(d: np.ndarray, cov: np.ndarray, pairs: list[tuple[int, int]], times: np.ndarray,
@@ -278,7 +361,11 @@ def adjust(d: np.ndarray, cov: np.ndarray, pairs: list[tuple[int, int]], times: 
     v, cv, a, ca = (np.full((N, 3), np.nan), np.full((N, 3, 3), np.nan),
                     np.full((N, 3), np.nan), np.full((N, 3, 3), np.nan))
     t2, dof = np.zeros(N), np.zeros(N, np.int64)
-    for sl, o in _chunks(d, cov, pairs, times, share):
+    def one(sl):
+        return _adjust_chunk(_whitened(d[sl], cov[sl], pairs, n), times, share)
+
+    slices = _slices(N, len(pairs))
+    for sl, o in zip(slices, _mapped(one, slices)):
         f = np.where(fails(o["chi2"], o["dof"]), o["chi2"] / np.maximum(o["dof"], 1), 1.0)
         blocks = o["cov_full"].reshape(-1, n, 3, n, 3)
         x[sl] = o["x"]
@@ -320,10 +407,19 @@ def estimate_components(d: np.ndarray, cov: np.ndarray, pairs: list[tuple[int, i
     rng = np.random.default_rng(seed)
     idx = rng.choice(len(d), min(sample, len(d)), replace=False)
     d, cov = d[idx], cov[idx]
+    chunks = [_whitened(d[sl], cov[sl], pairs, n) for sl in _slices(len(d), len(pairs))]
+    grid = np.linspace(0.0, MAX_SHARE, 7)
+    keys = ("chi2", "dof", "logdet")
+
+    def test(job):
+        o = _adjust_chunk(chunks[job[1]], times, grid[job[0]], with_rates=False)
+        return {k: o[k] for k in keys}
+
+    tests = list(_mapped(test, [(r, c) for r in range(len(grid)) for c in range(len(chunks))]))
     best = (-np.inf, 0.0, None)
-    for rho in np.linspace(0.0, MAX_SHARE, 7):
-        parts = [o for _, o in _chunks(d, cov, pairs, times, rho, with_rates=False)]
-        o = {k: np.concatenate([q[k] for q in parts]) for k in ("chi2", "dof", "logdet")}
+    for r, rho in enumerate(grid):
+        parts = tests[r * len(chunks):(r + 1) * len(chunks)]
+        o = {k: np.concatenate([q[k] for q in parts]) for k in keys}
         ok = o["dof"] > 0
         if not ok.any():
             return 0.0, 1.0

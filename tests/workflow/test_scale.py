@@ -93,37 +93,77 @@ def test_two_dask_workers_equal_the_sequential_run(sequential, copc_scene, tmp_p
     _same_output(sequential, tmp_path / "dask")
 
 
-def test_killed_worker_task_is_retried(sequential, copc_scene, tmp_path):
+def _run_killing_workers(copc_scene: Path, out: Path, doomed, limit: int) -> tuple[dict, list]:
+    """A run on a local cluster while a watcher kills (SIGKILL) each worker that processes a
+    task whose key ``doomed(key)`` accepts, ``limit`` times at most; the run's record and
+    the killed workers' pids."""
     from dask.distributed import Client
 
     from dvf_geo.workflow.cluster import local_cluster
 
     cluster = local_cluster(2)
     client = Client(cluster)
-    killed = []
+    killed: list[int] = []
+    stop = threading.Event()
 
-    def kill_a_busy_worker():
-        deadline = time.time() + 120
-        while time.time() < deadline and not killed:
-            busy = [w for w, keys in client.processing().items() if keys]
-            if busy:
-                pid = client.run(os.getpid, workers=busy[:1])[busy[0]]
-                os.kill(pid, signal.SIGKILL)
-                killed.append(pid)
-            time.sleep(0.2)
+    def watch():
+        deadline = time.time() + 300
+        while time.time() < deadline and len(killed) < limit and not stop.is_set():
+            for w, keys in client.processing().items():
+                if any(doomed(str(k)) for k in keys):
+                    pid = client.run(os.getpid, workers=[w])[w]
+                    if pid not in killed:
+                        os.kill(pid, signal.SIGKILL)
+                        killed.append(pid)
+            time.sleep(0.1)
 
-    watcher = threading.Thread(target=kill_a_busy_worker)
+    watcher = threading.Thread(target=watch)
     watcher.start()
     try:
-        info = run(copc_scene / "source.copc.laz", copc_scene / "target.copc.laz",
-                   tmp_path / "k", CFG, scheduler=cluster.scheduler_address)
+        info = run(copc_scene / "source.copc.laz", copc_scene / "target.copc.laz", out, CFG,
+                   scheduler=cluster.scheduler_address)
     finally:
+        stop.set()
         watcher.join()
         client.close()
         cluster.close()
+    return info, killed
+
+
+def test_killed_worker_task_is_retried(sequential, copc_scene, tmp_path):
+    info, killed = _run_killing_workers(copc_scene, tmp_path / "k", lambda key: True, 1)
     assert killed and info["counts"]["tiles_failed"] == 0
     assert killed[0] not in {t.get("worker_pid") for t in info["tiles"]}
     _same_output(sequential, tmp_path / "k")
+
+
+def test_tile_whose_workers_keep_dying_is_split(sequential, copc_scene, tmp_path):
+    """A tile whose workers are killed on every try (as by the OOM killer) is estimated in
+    halves; the other tiles are untouched and a resume recomputes nothing."""
+    out = tmp_path / "s"
+    info, killed = _run_killing_workers(copc_scene, out,
+                                        lambda key: key.startswith("dvfgeo-tile-0000-"), 2)
+    assert len(killed) == 2 and info["counts"]["tiles_failed"] == 0
+    assert info["execution"]["tiles_split"] == 1
+    tile0 = next(t for t in info["tiles"] if t["index"] == 0)
+    assert tile0["split"] == 2 and [p["status"] for p in tile0["parts"]] == ["done"] * 2
+    assert sum(p["core_points"] for p in tile0["parts"]) == tile0["core_points"]
+    assert not list((out / ".tiles").glob("*-parts"))
+    x, y = read_points(sequential / "displacements.laz"), read_points(out / "displacements.laz")
+    np.testing.assert_array_equal(x.xyz, y.xyz)
+    other = x.dims["DVFTile"] != 0
+    for name in DIMS:
+        np.testing.assert_array_equal(x.dims[name][other], y.dims[name][other], err_msg=name)
+    est = lambda c: (c.dims["DVFLevel"][~other] > 0).mean()  # noqa: E731
+    assert est(y) > est(x) - 0.15
+    for product in out.glob("displacements.*"):       # as if killed before the merge
+        product.unlink()
+    (out / "run.json").unlink()
+    again = run(copc_scene / "source.copc.laz", copc_scene / "target.copc.laz", out, CFG)
+    assert all(t.get("resumed") for t in again["tiles"])
+    z = read_points(out / "displacements.laz")
+    for name in DIMS:
+        np.testing.assert_array_equal(y.dims[name], z.dims[name], err_msg=name)
 
 
 def test_killed_driver_resumes_without_recomputing(sequential, copc_scene, tmp_path):
