@@ -62,10 +62,6 @@ class PartitionConfig:
     spatial_weight: tuple[float, float, float] = (0.1, 0.05, 0.03)
     #: Weight of the grey value (when colours exist).
     grey_weight: float = 1.0
-    #: Weight of the relief (height above the local plane of ``relief_k`` neighbours, in
-    #: voxels): it separates boulders and blocks from the ground.
-    relief_weight: float = 0.0
-    relief_k: int = 64
     #: Cut level l on level l-1's components (True) or each level on the points (False).
     nested: bool = False
     min_patch_points: int = 10

@@ -76,25 +76,6 @@ def local_planes(xyz: np.ndarray, k: int, support: np.ndarray | None = None,
     return mean, normal
 
 
-def relief(xyz: np.ndarray, k: int, support: np.ndarray | None = None) -> np.ndarray:
-    """Signed distance of each point to the plane of its k nearest support points (up = +z).
-
-    Positive on protrusions such as boulders and block edges, negative in hollows.
-
-    Parameters
-    ----------
-    xyz
-        (N, 3) points.
-    k
-        Number of support points defining each local plane.
-    support
-        (M, 3) points the planes are fitted to (default: ``xyz``); a coarser sample gives a
-        larger scale at the same cost.
-    """
-    mean, normal = local_planes(xyz, k, support)
-    return np.einsum("ij,ij->i", xyz - mean, normal)
-
-
 def _graph(neighbours: np.ndarray, distances: np.ndarray, k_graph: int, n: int):
     """Undirected edge list (i < j, unique) with weights 1 / (1 + d / mean d)."""
     k = min(k_graph, neighbours.shape[1])
@@ -176,13 +157,6 @@ def partition(xyz: np.ndarray, voxel: float, cfg: PartitionConfig,
                 np.zeros((n, 0), dtype=np.int64))
     feats, nbr, dist = point_features(xyz, cfg.k_features)
     cols = [feats[:, :4]]
-    if cfg.relief_weight > 0:
-        # planes fitted to a 2-voxel subsample: a scale of about 2 * sqrt(relief_k) voxels
-        from .descriptors import keypoints
-
-        support = xyz[keypoints(xyz, 2.0 * voxel)]
-        cols.append((cfg.relief_weight * relief(xyz, cfg.relief_k, support) / voxel)[:, None]
-                    .astype(np.float32))
     if grey is not None:
         cols.append(cfg.grey_weight * grey[:, None].astype(np.float32))
     base = np.hstack(cols)

@@ -310,16 +310,3 @@ def test_example_configuration_is_the_defaults():
     for section, values in RunConfig().to_dict().items():      # and it lists every key
         for key in values if isinstance(values, dict) else [section]:
             assert f"{key} =" in text, f"{section}.{key} missing from {path.name}"
-
-
-def test_relief_marks_protrusions():
-    from dvf_geo.engine.partition import relief
-
-    x, y = np.meshgrid(np.arange(0, 20, 0.2), np.arange(0, 20, 0.2))
-    z = 0.3 * x                                          # a tilted plane ...
-    bump = np.hypot(x - 10, y - 10) < 1.5
-    z = z + np.where(bump, np.sqrt(np.maximum(2.25 - (x - 10) ** 2 - (y - 10) ** 2, 0)), 0)
-    xyz = np.column_stack([x.ravel(), y.ravel(), z.ravel()])  # ... with a boulder on it
-    r = relief(xyz, 50, xyz[::4])
-    assert np.median(r[bump.ravel()]) > 0.3           # planes partly lean on the dome
-    assert np.abs(np.median(r[~bump.ravel()])) < 0.05
