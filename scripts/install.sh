@@ -33,6 +33,13 @@ STAMP="$VENV/.dvf-geo-installed"
 WANT=$(cat requirements.lock pyproject.toml scripts/install.sh | sha256sum | cut -d' ' -f1)
 if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$WANT" ]; then
   log "installing pinned dependencies (a few minutes the first time)"
+  if ! "$VENV/bin/python" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))'; then
+    # this project's machines carry PyTorch's CPU wheel for Python 3.11 only; PyPI's torch
+    # for other versions is the CUDA build (it runs on the CPU, with about 3.5 GB of CUDA
+    # libraries): PIP_EXTRA_INDEX_URL=https://download.pytorch.org/whl/cpu avoids them
+    log "$("$VENV/bin/python" -V): PyTorch's CUDA build may be installed (about 3.5 GB more);" \
+        "see the README for the CPU build"
+  fi
   # torch==2.13.0 is the CPU build (a bare 'torch' would pull a multi-GB CUDA build).
   "$VENV/bin/pip" install -q -r requirements.lock
   if ! "$VENV/bin/python" -c "from pycut_pursuit.cp_d0_dist import cp_d0_dist" 2>/dev/null; then
