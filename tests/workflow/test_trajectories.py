@@ -153,3 +153,30 @@ def test_local_factor_calibrates_each_kind_of_ground():
     tr = scale(tr, f)
     after = [within_95(err[m], tr.cov[m, -1]).mean() for m in (~right, right)]
     assert after[0] >= before[0] and 0.93 <= after[1] <= 0.98
+
+
+def test_cholesky_path_equals_the_eigenbasis_solution():
+    """Normal equations solved by Cholesky where they are definite equal the pseudo-inverse
+    in the eigenbasis, and the others keep their free directions."""
+    from dvf_geo.dimensions import DETERMINED_LIMIT
+    from dvf_geo.workflow.trajectories import _definite, _solve
+
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(400, 9, 6))
+    A[::3, :, 0] = 0.0                               # every third: one free parameter
+    A[1::7, :, :] *= 3e-3                            # some: below the determined limit
+    N = A.transpose(0, 2, 1) @ A
+    b = rng.normal(size=(400, 6))
+    floor = 1.0 / DETERMINED_LIMIT
+    np.testing.assert_array_equal(_definite(N, floor), np.linalg.eigvalsh(N)[:, 0] > floor)
+    sol, cov, rank, logdet = _solve(N, b)
+    mu, W = np.linalg.eigh(N)
+    det = mu > floor
+    inv = np.where(det, 1.0 / np.where(det, mu, 1.0), 0.0)
+    ref_sol = np.einsum("nij,nj,nkj,nk->ni", W, inv, W, b)
+    ref_cov = np.einsum("nij,nj,nkj->nik", W, np.where(det, inv, FREE_VARIANCE), W)
+    np.testing.assert_allclose(sol, ref_sol, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(cov, ref_cov, rtol=1e-6, atol=1e-8)
+    np.testing.assert_array_equal(rank, det.sum(1))
+    np.testing.assert_allclose(logdet, np.where(det, np.log(np.where(det, mu, 1.0)), 0).sum(1))
+    assert (rank[::3] <= 5).all() and (rank == 6).sum() > 100 and (rank < 6).sum() > 100
