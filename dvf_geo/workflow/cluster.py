@@ -74,8 +74,11 @@ def local_cluster(workers: int, memory_limit: str = "auto"):
     import dask
     from dask.distributed import LocalCluster
 
+    # a worker holds only the task it runs (saturation 1): a worker that dies then counts
+    # against that task alone, not against the tiles queued behind it
     with dask.config.set({"distributed.nanny.pre-spawn-environ.OMP_NUM_THREADS": _OMP,
-                          "distributed.scheduler.allowed-failures": ALLOWED_FAILURES}):
+                          "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
+                          "distributed.scheduler.worker-saturation": 1.0}):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                             memory_limit=memory_limit, dashboard_address=":0",
                             silence_logs=logging.ERROR, env={"OMP_NUM_THREADS": _OMP})
