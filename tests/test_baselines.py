@@ -111,3 +111,18 @@ def test_registration_error_reaches_m3c2s_lod(tiny_scene, tmp_path):
     ok = np.isfinite(runs[0.0])
     assert ok.mean() > 0.99 and np.allclose(runs[0.05][ok] - runs[0.0][ok], 1.96 * 0.05,
                                             atol=1e-4)
+
+
+def test_m3c2_gives_no_normal_where_py4dgeo_estimates_none(tiny_scene):
+    """py4dgeo leaves the direction of a core point without a normal uninitialised: those
+    points get NaN, and two runs agree exactly."""
+    from dvf_geo.baselines.m3c2 import m3c2
+
+    src = read_points(tiny_scene / "source.laz").xyz
+    tgt = read_points(tiny_scene / "target.laz").xyz
+    (d1, lod1, n1), (d2, lod2, n2) = (m3c2(src, tgt, M3C2Config(), 5.0) for _ in range(2))
+    for a, b in ((d1, d2), (lod1, lod2), (n1, n2)):
+        np.testing.assert_array_equal(a, b)                   # NaN where the other has NaN
+    has = np.isfinite(n1).all(1)
+    assert has.mean() > 0.99 and np.allclose(np.linalg.norm(n1[has], axis=1), 1.0)
+    assert np.isnan(n1[~has]).all() and np.isnan(d1[~has]).all()

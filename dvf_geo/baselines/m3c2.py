@@ -87,7 +87,16 @@ def m3c2(source: np.ndarray, target: np.ndarray, cfg: M3C2Config, max_displaceme
     if half < cfg.cyl_radius:        # a short cylinder: py4dgeo's finder would lengthen it
         m.callback_workingset_finder = lambda: _exact_cylinder
     distances, uncertainties = m.run()
-    n = np.asarray(m.directions(), dtype=np.float64)
+    n = np.array(m.directions(), dtype=np.float64)
     if n.shape[0] == 1 and len(cores) > 1:
-        n = np.broadcast_to(n, (len(cores), 3))
-    return distances, np.asarray(uncertainties["lodetection"], np.float64), n
+        n = np.repeat(n, len(cores), axis=0)
+    lod = np.array(uncertainties["lodetection"], np.float64)
+    # py4dgeo leaves the direction of a core point whose normal it cannot estimate as it
+    # found the memory (it gives no distance there): an estimate that is not a unit vector
+    # is none
+    with np.errstate(over="ignore", invalid="ignore"):
+        bad = ~(np.abs(np.linalg.norm(n, axis=1) - 1.0) < 1e-6) if normals is None \
+            else ~np.isfinite(distances)
+    n[bad] = np.nan
+    distances = np.where(bad, np.nan, distances)
+    return distances, np.where(bad, np.nan, lod), n
