@@ -185,8 +185,8 @@ def main() -> None:
             simulate(scene, args.preset, seed, images=args.images, n_epochs=n_epochs)
             print(f"simulated {scene} in {time.perf_counter() - t0:.0f} s", flush=True)
         out = root / f"series-{args.preset}-{seed}-{n_epochs}"
-        n = n_epochs - 1
-        kill = run_with_kill(scene, n_epochs - 1, out, args.kill_after)
+        n = n_epochs - 1                     # the last epoch; the first run has E0..E(n-1)
+        kill = run_with_kill(scene, n, out, args.kill_after)
         first = kill["info"]
         appended = append_last(scene, out)
         info = appended["info"]

@@ -67,6 +67,13 @@ def full_covariance(cov6: np.ndarray) -> np.ndarray:
     return out
 
 
+def trace_below(cov: np.ndarray, limit: float) -> np.ndarray:
+    """Whether each (..., 3, 3) covariance's trace is below ``limit`` (False where it is not
+    finite): every eigenvalue is then below it, with no eigendecomposition."""
+    finite = np.isfinite(cov).all((-1, -2))
+    return np.trace(np.where(finite[..., None, None], cov, np.inf), axis1=-2, axis2=-1) < limit
+
+
 def stored_covariance(dims: dict[str, np.ndarray], prefix: str = "DVF") -> np.ndarray | None:
     """(N, 3, 3) covariances from the six stored dimensions ``{prefix}CovXX`` .. ``CovZZ``
     (``E3`` for a series' epoch 3); None where one of them is missing."""

@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import logging
 import os
-from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from ..errors import output_fault
-from .split import join_parts, split_task
+from .split import join_parts, split_task, task_name
 from .tasks import TileTask, run_task, stored_record
 
 OnDone = Callable[[TileTask, dict], None]
@@ -100,13 +99,6 @@ def _killed(exc: BaseException) -> bool:
     return type(exc).__name__ == "KilledWorker"
 
 
-def _name(task: TileTask) -> str:
-    """A tile's name in messages: its index, and its part for the parts of a split."""
-    parts = [str(int(p.split("-")[0].removeprefix("tile_"))) for p in Path(task.work).parts
-             if p.endswith("-parts")]
-    return ".".join([*parts, str(task.tile.index)]) if parts else f"{task.tile.index:04d}"
-
-
 def _failed(exc: BaseException) -> dict:
     text = " ".join(str(exc).split()) or type(exc).__name__
     return {"status": "failed", "error": f"{type(exc).__name__}: {text[:300]}"}
@@ -187,7 +179,7 @@ def _dask(todo: list[TileTask], on_done: OnDone, tracker: TileProgress, log,
         pending = as_completed()
 
         def submit(task: TileTask, parent=None) -> None:
-            key = f"dvfgeo-tile-{_name(task)}-{task.fingerprint}"
+            key = f"dvfgeo-tile-{task_name(task)}-{task.fingerprint}"
             fut = client.submit(run_task, task, key=key, retries=retries, pure=False)
             futures[fut], parents[fut] = task, parent
             pending.add(fut)
@@ -203,7 +195,7 @@ def _dask(todo: list[TileTask], on_done: OnDone, tracker: TileProgress, log,
                 _stop_on_output_fault(exc, task)
                 parts = split_task(task) if _killed(exc) else None
                 if parts is not None:    # its worker died (out of memory?): halve it
-                    log(f"tile {_name(task)}: its worker was killed (out of memory?); "
+                    log(f"tile {task_name(task)}: its worker was killed (out of memory?); "
                         "retrying it in 2 parts")
                     split += 1
                     group = {"task": task, "parent": parent, "parts": parts, "records": {}}

@@ -136,9 +136,10 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
                 keys_valid.append(np.unique(keys[level > 0]))
                 keys_normal.append(np.unique(keys[np.isfinite(unc["DVFNormalDistance"])]))
             n_normal += int(np.isfinite(unc["DVFNormalDistance"]).sum())
+    written = None
     if gpkg:
         progress("merge: GeoPackage", 0.99)
-    written = layers.write(out / "displacements.gpkg") if gpkg else None
+        written = layers.write(out / "displacements.gpkg")
     union = lambda parts: len(np.unique(np.concatenate(parts))) if parts else 0  # noqa: E731
     return {"source_points": n_points, "estimated_points": int(per_level[1:].sum()),
             "per_level": {str(k): int(per_level[k]) for k in (1, 2, 3)},

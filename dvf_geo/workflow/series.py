@@ -28,7 +28,7 @@ from ..atomic import (
     write_json,
 )
 from ..config import RunConfig
-from ..dimensions import DETERMINED_LIMIT, stored_covariance
+from ..dimensions import DETERMINED_LIMIT, stored_covariance, trace_below
 from ..errors import InputError
 from ..io import read_points
 from ..io.stream import EpochFile
@@ -251,9 +251,7 @@ def observations(out: Path, records: dict, xyz0: np.ndarray, n: int):
 def _full(d: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """Observations that determine all three directions."""
     ok = np.isfinite(d).all(1) & np.isfinite(cov).all((1, 2))
-    out = np.zeros(len(d), bool)
-    trace = np.trace(np.where(ok[:, None, None], cov, np.inf), axis1=1, axis2=2)
-    out[trace < DETERMINED_LIMIT] = True          # the trace bounds every eigenvalue
+    out = ok & trace_below(cov, DETERMINED_LIMIT)
     look = ok & ~out
     if look.any():
         out[look] = np.linalg.eigvalsh(cov[look])[:, -1] < DETERMINED_LIMIT

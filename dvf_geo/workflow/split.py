@@ -34,6 +34,14 @@ def depth(task: TileTask) -> int:
     return sum(p.endswith("-parts") for p in Path(task.work).parts)
 
 
+def task_name(task: TileTask) -> str:
+    """A tile's name in messages and task keys: its index, and for a part of a split the
+    indices of the tiles and parts it comes from (``3.1.0``)."""
+    above = [str(int(p.split("-")[0].removeprefix("tile_"))) for p in Path(task.work).parts
+             if p.endswith("-parts")]
+    return ".".join([*above, str(task.tile.index)]) if above else f"{task.tile.index:04d}"
+
+
 def split_task(task: TileTask) -> list[TileTask] | None:
     """The two halves of a task's core as tasks (split at the median of its points across
     its longer side), or None where it cannot be split further (:data:`MAX_DEPTH`, or a

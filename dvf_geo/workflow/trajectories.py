@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
-from ..dimensions import DETERMINED_LIMIT, FREE_VARIANCE
+from ..dimensions import DETERMINED_LIMIT, FREE_VARIANCE, trace_below
 
 #: Memory of the points adjusted at once: about 430 m² bytes per point for m pairs (the
 #: whitened design, correlation and Cholesky factor of 3m rows), so the chunk shrinks as the
@@ -107,9 +107,7 @@ def fill_free(traj: Trajectories, direct: np.ndarray, weak: float) -> Trajectori
     pair gave a vector they take its components."""
     finite = np.isfinite(traj.cov).all((-1, -2))
     limit = min(weak, DETERMINED_LIMIT)
-    # a trace below the limit bounds every eigenvalue: nothing there is free
-    look = ~finite | ~(np.trace(np.where(finite[..., None, None], traj.cov, np.inf),
-                                axis1=-2, axis2=-1) < limit)
+    look = ~trace_below(traj.cov, limit)          # elsewhere nothing is free
     x, cov = traj.x.copy(), traj.cov.copy()
     free = np.zeros(finite.shape + (3,), bool)
     if look.any():
