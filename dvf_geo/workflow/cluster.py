@@ -4,6 +4,8 @@ Tasks already stored under the run's fingerprint are not run again. On Dask, a t
 retried when it raises and re-run elsewhere when its worker dies (Dask's
 ``allowed-failures``); a tile whose workers keep dying (out of memory) is estimated again in
 halves (:mod:`.split`); a tile that still fails is recorded as failed and the run goes on.
+The kernel's out-of-memory killer is steered to the workers, not this process
+(:mod:`.expendable`).
 """
 
 from __future__ import annotations
@@ -81,6 +83,26 @@ def local_cluster(workers: int, memory_limit: str = "auto"):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                             memory_limit=memory_limit, dashboard_address=":0",
                             silence_logs=logging.ERROR, env={"OMP_NUM_THREADS": _OMP})
+
+
+def connect(workers: int | None, scheduler: str | None, memory_limit: str = "auto"):
+    """A Dask client of the scheduler, or of a new :func:`local_cluster` of ``workers``
+    (returned too, to close; None for a scheduler), whose workers the kernel's
+    out-of-memory killer takes before this process (:mod:`.expendable`)."""
+    from dask.distributed import Client
+
+    from .expendable import ExpendableWorker
+
+    cluster = local_cluster(workers, memory_limit) if scheduler is None else None
+    client = Client(cluster if cluster is not None else scheduler)
+    try:
+        client.register_plugin(ExpendableWorker())
+    except BaseException:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+        raise
+    return client, cluster
 
 
 def _seconds(rec: dict) -> float | None:
@@ -163,14 +185,10 @@ def execute(tasks: list[TileTask], on_done: OnDone, progress=None, log=print,
 
 def _dask(todo: list[TileTask], on_done: OnDone, tracker: TileProgress, log,
           workers: int | None, scheduler: str | None, memory_limit: str, retries: int) -> dict:
-    from dask.distributed import Client, as_completed
+    from dask.distributed import as_completed
 
-    cluster, omp = None, omp_threads()
-    if scheduler is None:
-        cluster = local_cluster(workers, memory_limit)
-        client = Client(cluster)
-    else:
-        client = Client(scheduler)
+    omp = omp_threads()
+    client, cluster = connect(workers, scheduler, memory_limit)
     try:
         n = len(client.scheduler_info()["workers"])
         tracker.parallel = max(1, n)

@@ -6,7 +6,8 @@ The constants below were measured on this project's benchmark scenes (BENCHMARKS
 "Speed"); the descriptor search works in bounded blocks, so the maximum displacement enters
 only through the context's size.
 
-The budget (``--memory``; default :data:`SHARE` of the machine's memory) bounds all
+The budget (``--memory``; default :data:`SHARE` of the machine's memory, or of the
+control group's limit where that is smaller: a container, a batch job) bounds all
 processes together: a tile that needs more than the budget (or than ``--worker-memory``)
 stops the run before any work, with a one-line error; otherwise as many workers run as the
 budget holds. The budget changes how many tiles run at once, never the tiles or their
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from pathlib import Path
 
 from ..errors import ConfigError, ResourceError
 
@@ -47,11 +49,45 @@ def parse_size(text: str | int | None, option: str) -> int | None:
     return int(float(m.group(1)) * _UNITS[m.group(2)])
 
 
+def cgroup_limit(proc: str = "/proc/self/cgroup", root: str = "/sys/fs/cgroup") -> int | None:
+    """The smallest memory limit (bytes) of this process's control groups and their
+    ancestors, cgroup v2 (``memory.max``) or v1 (``memory.limit_in_bytes``); None where
+    none is set or readable. A container's or a batch job's limit is the memory a run
+    really has: the kernel's out-of-memory killer acts on it, whatever the machine has."""
+    try:
+        lines = Path(proc).read_text().splitlines()
+    except OSError:
+        return None
+    places = []
+    for line in lines:
+        _, controllers, path = (line.split(":", 2) + ["", ""])[:3]
+        rel = path.strip().strip("/")
+        if controllers == "":                                   # v2 (unified)
+            places += [(Path(root, sub, rel), "memory.max") for sub in ("", "unified")]
+        elif "memory" in controllers.split(","):                # v1
+            places.append((Path(root, "memory", rel), "memory.limit_in_bytes"))
+    limits = []
+    for folder, name in places:
+        for d in (folder, *folder.parents):
+            try:
+                text = (d / name).read_text().strip()
+            except OSError:
+                text = ""
+            if text.isdigit() and int(text) < 2**60:             # v1 unlimited: ~2**63
+                limits.append(int(text))
+            if d == Path(root):
+                break
+    return min(limits) if limits else None
+
+
 def machine_bytes() -> int:
-    """The machine's physical memory (bytes)."""
+    """The memory this process may use (bytes): the machine's physical memory, or its
+    control group's limit where that is smaller (:func:`cgroup_limit`)."""
     import psutil
 
-    return int(psutil.virtual_memory().total)
+    total = int(psutil.virtual_memory().total)
+    limit = cgroup_limit()
+    return min(total, limit) if limit else total
 
 
 def gigabytes(n: float) -> str:

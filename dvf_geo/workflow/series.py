@@ -141,18 +141,16 @@ def run_pairs(order: list[tuple[int, int]], epochs: tuple[Epoch, ...], out: Path
                                        scheduler=scheduler, worker_memory=worker_memory,
                                        memory=memory)
         return records, {"executor": "local", "pairs_in_parallel": 1}
-    from dask.distributed import Client, as_completed
+    from dask.distributed import as_completed
 
-    from .cluster import local_cluster
+    from .cluster import connect
     from .memory import SHARE, machine_bytes
 
     budget = parse_size(memory, "--memory") or int(SHARE * machine_bytes())
     limit = parse_size(worker_memory, "--worker-memory")
-    cluster = None
     if scheduler is None:
         limit = min(limit or budget // workers, budget // workers)
-        cluster = local_cluster(workers, str(limit))
-    client = Client(cluster if cluster is not None else scheduler)
+    client, cluster = connect(workers, scheduler, str(limit))
     try:
         n = len(client.scheduler_info()["workers"])
         share = str(limit) if limit else "auto"

@@ -238,11 +238,25 @@ def _discard(task: TileTask, exc: Exception, log) -> None:
     task.result.unlink(missing_ok=True)
 
 
+#: The result files whose digest this process has checked, as (path, inode, size, mtime):
+#: a resume checks each at the start and reads it again at the merge, unchanged.
+_VERIFIED: set[tuple] = set()
+
+
+def _file_key(path: Path) -> tuple:
+    st = os.stat(path)
+    return str(path), st.st_ino, st.st_size, st.st_mtime_ns
+
+
 def verified_result(task: TileTask) -> tuple[dict, dict]:
-    """A stored result's record and arrays after checking its digest, run and fields."""
+    """A stored result's record and arrays after checking its digest (once per process
+    and unchanged file), run and fields."""
+    before = _file_key(task.result)
     with np.load(task.result, allow_pickle=False) as stored:
         data = {k: stored[k] for k in stored.files}
-    if "digest" not in data or str(data["digest"]) != _digest(data):
+    same = before == _file_key(task.result)            # not replaced while read
+    if not (same and before in _VERIFIED) and (
+            "digest" not in data or str(data["digest"]) != _digest(data)):
         raise ValueError("its digest does not match its content")
     rec = json.loads(str(data["record"]))
     if rec.get("fingerprint") != task.fingerprint:
@@ -251,6 +265,8 @@ def verified_result(task: TileTask) -> tuple[dict, dict]:
         raise ValueError(f"it is another tile's ({rec.get('tile')})")
     if rec.get("status") == "done" and not set(FIELDS) <= set(data):
         raise KeyError("a result of an older version")
+    if same:
+        _VERIFIED.add(before)
     return rec, data
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dvf_geo.errors import ConfigError, ResourceError
-from dvf_geo.workflow.memory import parse_size, plan_memory, tile_bytes
+from dvf_geo.workflow.memory import cgroup_limit, parse_size, plan_memory, tile_bytes
 from dvf_geo.workflow.run import run
 from dvf_geo.workflow.tiling import CountGrid, context_points, plan_from_counts
 
@@ -22,6 +22,38 @@ def test_sizes(text, value):
 def test_bad_sizes_are_one_line_errors(text):
     with pytest.raises(ConfigError, match="--memory"):
         parse_size(text, "--memory")
+
+
+def _cgroups(tmp_path, proc: str, files: dict[str, str]):
+    (tmp_path / "cgroup").write_text(proc)
+    for rel, text in files.items():
+        f = tmp_path / "fs" / rel
+        f.parent.mkdir(parents=True, exist_ok=True)
+        f.write_text(text)
+    return str(tmp_path / "cgroup"), str(tmp_path / "fs")
+
+
+@pytest.mark.parametrize("proc, files, limit", [
+    # v2: the job's group and its parent; the smaller one counts
+    ("0::/jobs/job42\n", {"jobs/job42/memory.max": "max\n", "jobs/memory.max": "4294967296\n"},
+     4294967296),
+    # v2 in a container (cgroup namespace): its root is its own group
+    ("0::/\n", {"memory.max": "2147483648\n"}, 2147483648),
+    # v2 mounted beside v1 (hybrid)
+    ("0::/a\n", {"unified/a/memory.max": "1000000\n"}, 1000000),
+    # v1: the memory controller's line; 2**63-4096 means unlimited
+    ("5:cpu:/x\n4:memory:/docker/abc\n", {"memory/docker/abc/memory.limit_in_bytes":
+                                           "536870912\n", "memory/memory.limit_in_bytes":
+                                           "9223372036854771712\n"}, 536870912),
+    ("4:memory:/\n", {"memory/memory.limit_in_bytes": "9223372036854771712\n"}, None),
+    ("0::/\n", {}, None),                                # no limit files readable
+])
+def test_the_control_groups_memory_limit_is_the_machines_memory(tmp_path, proc, files, limit):
+    assert cgroup_limit(*_cgroups(tmp_path, proc, files)) == limit
+
+
+def test_no_control_groups_means_no_limit(tmp_path):
+    assert cgroup_limit(str(tmp_path / "missing"), str(tmp_path)) is None
 
 
 def test_plan_runs_as_many_workers_as_the_budget_holds():

@@ -205,12 +205,53 @@ def test_points_beyond_wrong_header_bounds_are_kept(tiny_scene, tmp_path):
     assert info["counts"]["source_points"] == len(src) and info["counts"]["tiles"] >= 3
 
 
-def test_damaged_tile_results_are_recomputed_not_trusted(sequential, copc_scene, tmp_path):
+def _resumable(sequential, out: Path) -> list[Path]:
+    """A copy of the finished run, as if killed just before the merge: its tile results."""
     import shutil
 
-    out = tmp_path / "d"
     shutil.copytree(sequential, out)
-    stored = sorted((out / ".tiles").glob("tile_*.npz"))
+    for product in out.glob("displacements.*"):
+        product.unlink()
+    (out / "run.json").unlink()
+    return sorted((out / ".tiles").glob("tile_*.npz"))
+
+
+def test_a_resume_checks_each_tile_result_once(sequential, copc_scene, tmp_path, monkeypatch):
+    from dvf_geo.workflow import tasks
+
+    stored = _resumable(sequential, tmp_path / "r")
+    checked = []
+    digest = tasks._digest
+    monkeypatch.setattr(tasks, "_digest", lambda data: checked.append(1) or digest(data))
+    run(copc_scene / "source.copc.laz", copc_scene / "target.copc.laz", tmp_path / "r", CFG)
+    assert len(checked) == len(stored)            # at the start, not again at the merge
+    _same_output(sequential, tmp_path / "r")
+
+
+def test_a_tile_result_damaged_after_the_start_is_caught_at_the_merge(
+        sequential, copc_scene, tmp_path, monkeypatch):
+    from dvf_geo.workflow import run as run_module
+
+    stored = _resumable(sequential, tmp_path / "m")
+    merge = run_module.merge
+
+    def damage_then_merge(*args, **kwargs):
+        raw = bytearray(stored[1].read_bytes())
+        raw[len(raw) // 2] ^= 0xFF
+        stored[1].write_bytes(bytes(raw))
+        return merge(*args, **kwargs)
+
+    monkeypatch.setattr(run_module, "merge", damage_then_merge)
+    logs = []
+    run(copc_scene / "source.copc.laz", copc_scene / "target.copc.laz", tmp_path / "m", CFG,
+        log=logs.append)
+    assert sum("not usable" in m for m in logs) == 1
+    _same_output(sequential, tmp_path / "m")
+
+
+def test_damaged_tile_results_are_recomputed_not_trusted(sequential, copc_scene, tmp_path):
+    out = tmp_path / "d"
+    stored = _resumable(sequential, out)
     assert len(stored) >= 3
     first = stored[0].read_bytes()
     stored[0].write_bytes(first[: len(first) // 2])                          # cut short
@@ -218,9 +259,6 @@ def test_damaged_tile_results_are_recomputed_not_trusted(sequential, copc_scene,
     raw[len(raw) // 2] ^= 0xFF                                               # one bit flip
     stored[1].write_bytes(bytes(raw))
     stored[2].write_bytes(first)                         # another tile's result in its place
-    for product in out.glob("displacements.*"):       # as if killed before the merge
-        product.unlink()
-    (out / "run.json").unlink()
     logs = []
     info = run(copc_scene / "source.copc.laz", copc_scene / "target.copc.laz", out, CFG,
                log=logs.append)
