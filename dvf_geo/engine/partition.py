@@ -6,9 +6,17 @@ the l0 cut pursuit of ``pycut-pursuit`` (``cp_d0_dist``); increasing regularisat
 coarser patches. Levels are cut independently (the paper) or nested (each level on the
 previous level's patches, as the authors' code does). Patches with fewer than
 ``min_patch_points`` points get the label -1.
+
+Cut pursuit splits its components in parallel when it runs on two or more OpenMP threads and
+in series on one, and the two give different partitions (any number from 2 up gives the same
+one). It therefore always runs on at least two threads, also where ``OMP_NUM_THREADS=1`` (a
+batch job, a Dask worker of many): the result does not depend on the machine's cores.
 """
 
 from __future__ import annotations
+
+import ctypes
+from contextlib import contextmanager
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -90,6 +98,23 @@ def _graph(neighbours: np.ndarray, distances: np.ndarray, k_graph: int, n: int):
     return a, b, w
 
 
+@contextmanager
+def _openmp_threads_at_least(n: int):
+    """At least ``n`` OpenMP threads for parallel regions started by the calling thread."""
+    from threadpoolctl import threadpool_info
+
+    libs = [ctypes.CDLL(i["filepath"]) for i in threadpool_info()
+            if i["user_api"] == "openmp" and i["internal_api"] == "openmp"]
+    raised = [(lib, b) for lib in libs if (b := lib.omp_get_max_threads()) < n]
+    try:
+        for lib, _ in raised:
+            lib.omp_set_num_threads(n)
+        yield
+    finally:
+        for lib, b in raised:
+            lib.omp_set_num_threads(b)
+
+
 def _cut(values: np.ndarray, a: np.ndarray, b: np.ndarray, w: np.ndarray,
          vertex_weights: np.ndarray, reg: float, min_weight: float, iterations: int,
          threads: int, split_iterations: int) -> np.ndarray:
@@ -101,13 +126,14 @@ def _cut(values: np.ndarray, a: np.ndarray, b: np.ndarray, w: np.ndarray,
     a, b, w = a[order], b[order], w[order]
     first_edge = np.searchsorted(a, np.arange(n + 1)).astype(np.uint32)
     y = np.asfortranarray(values.T.astype(np.float32))
-    comp, _ = cp_d0_dist(
+    with _openmp_threads_at_least(2):
+        comp, _ = cp_d0_dist(
         values.shape[1], y, first_edge, b.astype(np.uint32),
-        edge_weights=(w * reg).astype(np.float32),
-        vert_weights=vertex_weights.astype(np.float32),
-        min_comp_weight=float(min_weight), cp_it_max=iterations, split_iter_num=split_iterations,
-        verbose=False,
-        max_num_threads=threads, balance_parallel_split=True)
+            edge_weights=(w * reg).astype(np.float32),
+            vert_weights=vertex_weights.astype(np.float32),
+            min_comp_weight=float(min_weight), cp_it_max=iterations,
+            split_iter_num=split_iterations, verbose=False,
+            max_num_threads=threads if threads != 1 else 2, balance_parallel_split=True)
     return np.asarray(comp, dtype=np.int64)
 
 
@@ -139,7 +165,7 @@ def partition(xyz: np.ndarray, voxel: float, cfg: PartitionConfig,
     weights
         Optional (N,) vertex weights (original points per voxel); patch sizes count them.
     threads
-        Threads for cut pursuit (0: all).
+        Threads for cut pursuit (0: all; never fewer than 2, see above).
 
     Returns
     -------

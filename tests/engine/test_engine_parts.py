@@ -79,6 +79,36 @@ def test_partition_levels_get_coarser_and_drop_small():
     assert len(np.unique(pairs[:, 0])) == len(pairs)
 
 
+_PARTITION_SCRIPT = """
+import sys, numpy as np
+from dvf_geo.config import PartitionConfig
+from dvf_geo.engine.partition import partition
+rng = np.random.default_rng(5)
+x, y = np.meshgrid(np.arange(0, 60, 0.2), np.arange(0, 40, 0.2))
+z = 0.4 * np.sin(x / 3) * np.cos(y / 2) + rng.normal(0, 0.02, x.shape)
+xyz = np.column_stack([x.ravel(), y.ravel(), z.ravel()])
+levels, _, _ = partition(xyz, 0.2, PartitionConfig(), threads=int(sys.argv[1]))
+np.save(sys.argv[2], np.stack(levels))
+"""
+
+
+def test_partition_does_not_depend_on_the_openmp_threads(tmp_path):
+    """Cut pursuit partitions differently on one thread; the partition runs on >= 2."""
+    import os
+    import subprocess
+    import sys
+
+    def run(env_threads: str, threads: int) -> np.ndarray:
+        out = tmp_path / f"levels-{env_threads}-{threads}.npy"
+        subprocess.run([sys.executable, "-c", _PARTITION_SCRIPT, str(threads), str(out)],
+                       check=True, env={**os.environ, "OMP_NUM_THREADS": env_threads})
+        return np.load(out)
+
+    reference = run("2", 0)
+    np.testing.assert_array_equal(run("1", 0), reference)     # a batch job's OMP_NUM_THREADS
+    np.testing.assert_array_equal(run("3", 1), reference)     # one thread asked for
+
+
 def test_madd_exact_and_sampled_agree_with_brute_force():
     rng = np.random.default_rng(3)
     p = rng.uniform(0, 5, (300, 3))
