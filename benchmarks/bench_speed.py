@@ -52,8 +52,8 @@ def variants(where: Path, dmax: list[float], exact_at: float | None):
         if d == exact_at:
             yield (f"dvf 3d exact search, {d:g} m", "dvf",
                    f'max_displacement = {d}\nmode = "3d"\n[coarse]\nsearch = "exact"\n', False)
-            if images:
-                yield f"dvf fusion, {d:g} m", "dvf", f"max_displacement = {d}\n", True
+        if images and (d == exact_at or exact_at is None or exact_at <= 0):
+            yield f"dvf fusion, {d:g} m", "dvf", f"max_displacement = {d}\n", True
         yield (f"m3c2, {d:g} m", "m3c2", f"max_displacement = {d}\n[m3c2]\n"
                f"normal_radius = {10 * res}\ncyl_radius = {5 * res}\n", False)
 
@@ -62,7 +62,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--max-displacements", nargs="+", type=float, default=[2, 5, 10, 20])
-    ap.add_argument("--exact-at", type=float, default=10.0)
+    ap.add_argument("--exact-at", type=float, default=10.0,
+                    help="the maximum displacement with the exact search and fusion runs (0: no "
+                    "exact search, fusion at every maximum displacement)")
     ap.add_argument("--scenes", nargs="+", default=["medium", "lone-star", "lone-star-half"])
     ap.add_argument("--out", default="bench_speed")
     args = ap.parse_args()

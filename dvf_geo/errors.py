@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import errno
+from pathlib import Path
 from os import PathLike
 
 
@@ -60,7 +61,9 @@ def output_fault(exc: BaseException, out: str | PathLike) -> OutputError | None:
     fault): a full or read-only file system, no permission, or the folder gone."""
     if not isinstance(exc, OSError):
         return None
-    gone = isinstance(exc, FileNotFoundError) and str(exc.filename or "").startswith(str(out))
+    name = str(exc.filename or "")
+    gone = isinstance(exc, FileNotFoundError) and name.startswith(str(out)) \
+        and not Path(name).parent.is_dir()           # the folder it wrote into is gone
     if exc.errno in OUTPUT_ERRNOS or gone:
         what = "the output folder was removed" if gone else exc.strerror or str(exc)
         return OutputError(f"cannot write the outputs ({what})", out)

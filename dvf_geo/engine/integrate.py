@@ -170,9 +170,13 @@ def window_residual(xyz: np.ndarray, neighbours: np.ndarray, centre: np.ndarray,
     w = min(window, neighbours.shape[1])
     win = np.column_stack([centre, neighbours[centre, :w]])               # (P, w+1)
     moved = (xyz[win] @ np.transpose(R, (0, 2, 1)) + t[:, None, :]).reshape(-1, 3)
-    d, j = tree.query(moved, k=1, workers=-1)
+    # a bounded search is faster; what lies beyond the bound counts as the bound anyway
+    d, j = tree.query(moved, k=1, distance_upper_bound=inlier_distance * (1 + 1e-9),
+                      workers=-1)
+    hit = d <= inlier_distance
+    j = np.where(hit, j, 0)
     res = np.abs(np.einsum("ij,ij->i", moved - tgt[j], tgt_normals[j]))
-    res = np.where(d <= inlier_distance, res, inlier_distance)
+    res = np.where(hit, res, inlier_distance)
     res = res.reshape(len(centre), w + 1)
     if trim > 0:
         res = np.sort(res, axis=1)[:, :max(w + 1 - trim, 1)]

@@ -12,7 +12,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..config import RunConfig
-from ..dimensions import DETERMINED_LIMIT, packed_covariance
+from ..dimensions import DETERMINED_LIMIT, FREE_VARIANCE, packed_covariance
 from ..progress import silent
 from ..resolution import mean_resolution
 from ..timing import Timer
@@ -208,11 +208,20 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
     sd = np.where(mc.group >= 0, mc.residual_sd[np.maximum(mc.group, 0)], np.nan)
     full = calibrated(full, scatter[pv], sd[pv], disp)
     if degenerate is not None and degenerate.any():
-        # a least translation keeps, at each point, only what that point's neighbourhood
-        # determines: along its free directions the least change is none
-        lam, V = np.linalg.eigh(full[degenerate])
-        keep = (lam < DETERMINED_LIMIT).astype(np.float64)
-        disp[degenerate] = np.einsum("nik,nk,njk,nj->ni", V, keep, V, disp[degenerate])
+        # a least translation is a distance along the point's normal, and only that: it
+        # starts from no motion and never searched along the surface, so a shift along it
+        # beyond the relief's reach goes unseen (the development scenes: its in-plane parts
+        # were more often wrong than right)
+        n = src.normals[pv[degenerate]].astype(np.float64)
+        n /= np.linalg.norm(n, axis=1, keepdims=True)      # exactly: I - n nᵀ stays PSD
+        var = np.einsum("ni,nij,nj->n", n, full[degenerate], n)
+        known = var < DETERMINED_LIMIT
+        along = np.einsum("ni,nj->nij", n, n)
+        full[degenerate] = np.where(known[:, None, None], var[:, None, None] * along
+                                    + FREE_VARIANCE * (np.eye(3) - along),
+                                    FREE_VARIANCE * np.eye(3))
+        disp[degenerate] = np.where(known[:, None], np.einsum(
+            "nij,nj->ni", along, disp[degenerate]), 0.0)
     cov = packed_covariance(full)
     normal = src.normals[pv]
     # the vector's normal component where the vector determines it (within a voxel), else
@@ -228,6 +237,9 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
                                tgt.ds.xyz, tgt.normals, v, cfg.max_displacement)
     vd, vv = np.full(len(chosen_v), np.nan), np.full(len(chosen_v), np.nan)
     vd[free], vv[free] = cd, cv
+    # where the cylinder finds no surface, a vector still answers with its own normal
+    # component, however loosely it determines it: never less than M3C2
+    use_vector |= has & ~np.isfinite(vd[pv])
     nd = np.where(use_vector, np.einsum("ij,ij->i", np.nan_to_num(disp), normal), vd[pv])
     nvar = np.where(use_vector, nvar, vv[pv])
     stats["uncertainty"] = {"motions": int(len(mc.ids)),

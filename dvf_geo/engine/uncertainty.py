@@ -111,9 +111,10 @@ class MotionCovariance:
         if self._held is not None:
             H = H + self._anchor_information()
         self.theta = self._invert(H, np.ones(n))
-        cost = np.where(ok, np.minimum(r * r, inlier_distance ** 2), inlier_distance ** 2)
+        tau = local_reach(xyz, neighbours, inlier_distance)
+        cost = _truncated_cost(y, tau[vox], tree, tgt, tgt_normals)
         self.alt_R, self.alt_t = self._plausible(
-            xyz, vox, g, neighbours, R, t, tree, tgt, tgt_normals, inlier_distance,
+            xyz, vox, g, neighbours, R, t, tree, tgt, tgt_normals, tau,
             np.bincount(g, cost, minlength=n), var * self.inflation)
 
     def _correlation(self, vox: np.ndarray, r: np.ndarray, ok: np.ndarray,
@@ -215,11 +216,7 @@ class MotionCovariance:
         rep, pos = expand_groups(start, owner)
         vx = vox[np.argsort(g, kind="stable")[pos]]
         y = np.einsum("nij,nj->ni", cand_R[other][rep], xyz[vx]) + cand_t[other][rep]
-        d, j = tree.query(y, k=1, distance_upper_bound=tau, workers=-1)
-        hit = np.isfinite(d)
-        jj = np.where(hit, j, 0)
-        r = np.einsum("ij,ij->i", y - tgt[jj], tgt_normals[jj])
-        cost = np.bincount(rep, np.where(hit, np.minimum(r * r, tau * tau), tau * tau),
+        cost = np.bincount(rep, _truncated_cost(y, tau[vx], tree, tgt, tgt_normals),
                            minlength=len(owner))
         excess = (cost - cost0[owner]) / var[owner] \
             + self._anchor_excess(owner, cand_R[other], cand_t[other])
@@ -263,6 +260,29 @@ class MotionCovariance:
                 off = np.einsum("nij,nj->ni", Rk[on], p[on]) + tk[on] - moved[on]
                 out[sel[on]] += 0.5 * np.einsum("ni,nj->nij", off, off)
         return out
+
+
+def local_reach(xyz: np.ndarray, neighbours: np.ndarray, distance: float) -> np.ndarray:
+    """(V,) ``distance`` per voxel, widened where the voxels lie sparser than the tile's
+    typical spacing (by the ratio of the voxel's spacing to the median)."""
+    if neighbours.shape[1] == 0 or len(xyz) == 0:
+        return np.full(len(xyz), distance)
+    k = min(3, neighbours.shape[1])
+    nb = np.clip(neighbours[:, :k], 0, len(xyz) - 1)
+    spacing = np.median(np.linalg.norm(xyz[nb] - xyz[:, None, :], axis=2), axis=1)
+    typical = max(float(np.median(spacing)), 1e-12)
+    return distance * np.maximum(spacing / typical, 1.0)
+
+
+def _truncated_cost(y: np.ndarray, tau: np.ndarray, tree: cKDTree, tgt: np.ndarray,
+                    tgt_normals: np.ndarray) -> np.ndarray:
+    """Squared distance of each moved voxel ``y`` to the nearest target voxel's tangent
+    plane, truncated at ``tau²`` (also where no target voxel lies within ``tau``)."""
+    d, j = tree.query(y, k=1, distance_upper_bound=float(tau.max()), workers=-1)
+    hit = d <= tau
+    jj = np.where(hit, j, 0)
+    r = np.einsum("ij,ij->i", y - tgt[jj], tgt_normals[jj])
+    return np.where(hit, np.minimum(r * r, tau * tau), tau * tau)
 
 
 def local_scatter(normals: np.ndarray, neighbours: np.ndarray,

@@ -46,11 +46,12 @@ def test_unexplained_target_is_what_no_moved_estimate_reaches():
 def test_unexplained_patches_only_add_estimates(tiny_scene):
     """Without refits (by residual or by turn), the pass fills voxels the levels left empty
     (or held only as a degenerate fit's least translation) and changes no other estimate;
-    with them, it changes only a few estimates, to its own (level 1) motions."""
+    with them, it changes only a few estimates, to its own (level 1) motions. (No fill: it
+    spreads the neighbours' motions, of any level, into what the pass leaves.)"""
     src, tgt = read_points(tiny_scene / "source.laz"), read_points(tiny_scene / "target.laz")
     runs = [estimate_tile(src.xyz, tgt.xyz,
                           RunConfig(fine=FineConfig(unexplained_patches=u, refit_ratio=r,
-                                                    refit_rotation_deg=a)),
+                                                    refit_rotation_deg=a, fill_radius=0.0)),
                           src.grey, tgt.grey)
             for u, r, a in ((False, 0.0, 0.0), (True, 0.0, 0.0), (True, 8.0, 6.0))]
     off, on, refit = runs

@@ -221,3 +221,23 @@ def test_image_anchors_fix_the_in_plane_directions_of_a_flat_patch():
     # so 40 of them do not know the motion 40 times better than one
     sx = np.sqrt(cov[:, 0, 0])
     assert 0.01 < np.median(sx) < 0.05
+
+
+def test_the_alternatives_reach_widens_where_the_voxels_lie_sparser():
+    """Voxels twice and three times sparser than the tile's typical spacing test their
+    alternatives with a two and three times wider truncation; the typical ones keep it."""
+    from dvf_geo.engine.uncertainty import local_reach
+
+    parts = []
+    for x0, step, n in ((0.0, 0.2, 60), (20.0, 0.4, 12), (40.0, 0.6, 10)):
+        u, v = np.meshgrid(x0 + np.arange(n) * step, np.arange(n) * step, indexing="ij")
+        parts.append(np.column_stack([u.ravel(), v.ravel(), np.zeros(u.size)]))
+    xyz = np.vstack(parts)
+    nb = cKDTree(xyz).query(xyz, k=9)[1][:, 1:]
+    reach = local_reach(xyz, nb, 0.3)
+    dense, mid, sparse = reach[:3600], reach[3600:3744], reach[3744:]
+    np.testing.assert_allclose(np.median(dense), 0.3)
+    np.testing.assert_allclose(np.median(mid), 0.6)
+    np.testing.assert_allclose(np.median(sparse), 0.9)
+    assert reach.min() >= 0.3
+    np.testing.assert_array_equal(local_reach(xyz, nb[:, :0], 0.3), 0.3)

@@ -105,3 +105,15 @@ def test_a_failed_overwrite_leaves_the_previous_products(tiny_scene, tmp_path, m
     monkeypatch.undo()
     info = _run(tiny_scene, out, overwrite=True)           # and a good overwrite replaces them
     assert info["method"] == "dvf" and (out / "run.json").read_bytes() != before["run.json"]
+
+
+def test_a_missing_file_in_an_existing_folder_is_not_a_removed_folder(tmp_path):
+    """Only a file whose folder is gone means the output folder was removed; a missing file
+    in a folder that exists is another fault (reported as it is, not hidden)."""
+    from dvf_geo.errors import output_fault
+
+    (tmp_path / ".tiles").mkdir()
+    missing = FileNotFoundError(errno.ENOENT, "No such file", str(tmp_path / ".tiles" / "t0"))
+    assert output_fault(missing, tmp_path) is None
+    gone = FileNotFoundError(errno.ENOENT, "No such file", str(tmp_path / "x" / "t0"))
+    assert "the output folder was removed" in str(output_fault(gone, tmp_path))
