@@ -7,14 +7,6 @@ coarser patches. Levels are cut independently (the paper) or nested (each level 
 previous level's patches, as the authors' code does). Patches with fewer than
 ``min_patch_points`` points get the label -1.
 
-The coarser levels (patches of about 230 and 1000 voxels) are cut on the graph of a grid of
-cells (:data:`CELLS`: 2 and 4 voxels a side): each cell is a vertex with its voxels' summed
-weight and mean features, and two cells share an edge with the summed weight of the voxel
-edges between them. That is the same cut-pursuit problem restricted to partitions whose
-boundaries follow the cells (the data term differs by the cells' inner variance, a
-constant), on a graph 4 and 13 times smaller: on the medium scene (317k voxels per epoch)
-the partition takes 5.5 s instead of 9.6 s.
-
 Cut pursuit splits its components in parallel when it runs on two or more OpenMP threads and
 in series on one, and the two give different partitions (any number from 2 up gives the same
 one). It therefore always runs on at least two threads, also where ``OMP_NUM_THREADS=1`` (a
@@ -30,10 +22,6 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..config import PartitionConfig
-
-#: Edge of the grid cells (in voxels) whose graph each level is cut on (independent levels):
-#: level 1 on the voxels, levels 2 and 3 on cells of 2 and 4 voxels (see the module notes).
-CELLS = (1, 2, 4)
 
 
 def point_features(xyz: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -209,10 +197,6 @@ def partition(xyz: np.ndarray, voxel: float, cfg: PartitionConfig,
         min_w = cfg.min_patch_points
         if cfg.nested and level > 0:
             vals = _component_means(np.hstack([base, sw * pos]), current, weights)
-        elif CELLS[level] > 1:
-            current = _cells(xyz, CELLS[level] * voxel)
-            vals = _component_means(np.hstack([base, sw * pos]), current, weights)
-            va, vb, vw, vweights = _contract(a, b, w, current, weights)
         else:
             vals, current = np.hstack([base, sw * pos]), np.arange(n)
             va, vb, vw, vweights = a, b, w, weights
@@ -223,7 +207,6 @@ def partition(xyz: np.ndarray, voxel: float, cfg: PartitionConfig,
         if cfg.nested:
             current = np.unique(point_label, return_inverse=True)[1]
             va, vb, vw, vweights = _contract(a, b, w, current, weights)
-            vw = vw / max(vw.mean(), 1e-12)
     return levels, feats[:, 4:7].astype(np.float64), nbr
 
 
@@ -243,11 +226,5 @@ def _contract(a, b, w, comp, weights):
     key = lo * m + hi
     uniq, inv = np.unique(key, return_inverse=True)
     ew = np.bincount(inv, weights=w[keep])
-    return uniq // m, uniq % m, ew, np.bincount(comp, weights=weights, minlength=m)
-
-
-def _cells(xyz: np.ndarray, size: float) -> np.ndarray:
-    """The cell of a grid of ``size`` of every point, numbered from 0."""
-    key = np.floor((xyz - xyz.min(axis=0)) / size).astype(np.int64)
-    return np.unique(key, axis=0, return_inverse=True)[1].ravel()
-
+    return uniq // m, uniq % m, ew / max(ew.mean(), 1e-12), np.bincount(comp, weights=weights,
+                                                                       minlength=m)
