@@ -32,11 +32,26 @@ from dvf_geo.simulate import simulate
 DVFGEO = [sys.executable, "-m", "dvf_geo.cli"]
 
 
-def command(scene: Path, out: Path, workers: int, config: Path) -> list[str]:
+def tiled_scene(root: Path, seed: int, tile_points: int) -> tuple[Path, Path]:
+    """The small simulated scene of ``seed`` under ``root`` (made once) and a configuration
+    file with tiles of ``tile_points`` points."""
+    root.mkdir(exist_ok=True)
+    scene = root / "scene"
+    if not (scene / "scene.json").exists():
+        simulate(scene, "small", seed, overwrite=True, images=False)
+    config = root / "tiles.toml"
+    config.write_text(f"[tiling]\nmax_points_per_tile = {tile_points}\n")
+    return scene, config
+
+
+def command(scene: Path, out: Path, workers: int, config: Path, *extra: str,
+            cluster: bool = False) -> list[str]:
+    """``dvfgeo run`` of the scene into ``out``; on Dask workers where ``workers`` > 1 (or
+    ``cluster``: also a cluster of one)."""
     cmd = [*DVFGEO, "run", "--source", str(scene / "source.laz"), "--target",
            str(scene / "target.laz"), "--out", str(out), "--config", str(config), "-q",
            "--progress", "none"]
-    return cmd + (["--workers", str(workers)] if workers > 1 else [])
+    return cmd + (["--workers", str(workers)] if workers > 1 or cluster else []) + list(extra)
 
 
 def identical(a: Path, b: Path) -> bool:
@@ -79,12 +94,7 @@ def main() -> None:
     ap.add_argument("--out", default="bench_kill")
     args = ap.parse_args()
     root = Path(args.out)
-    root.mkdir(exist_ok=True)
-    scene = root / "scene"
-    if not (scene / "scene.json").exists():
-        simulate(scene, "small", args.seed, overwrite=True, images=False)
-    config = root / "tiles.toml"
-    config.write_text(f"[tiling]\nmax_points_per_tile = {args.tile_points}\n")
+    scene, config = tiled_scene(root, args.seed, args.tile_points)
     ref = root / "reference"
     shutil.rmtree(ref, ignore_errors=True)
     t = time.time()

@@ -29,16 +29,14 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from bench_kill import command, tiled_scene
 from dvf_geo.io import read_points
-from dvf_geo.simulate import simulate
 
-DVFGEO = [sys.executable, "-m", "dvf_geo.cli"]
 
 
 class Group:
@@ -137,17 +135,7 @@ def main() -> None:
     ap.add_argument("--out", default="bench_oom")
     args = ap.parse_args()
     root = Path(args.out)
-    root.mkdir(exist_ok=True)
-    scene = root / "scene"
-    if not (scene / "scene.json").exists():
-        simulate(scene, "small", args.seed, overwrite=True, images=False)
-    config = root / "tiles.toml"
-    config.write_text(f"[tiling]\nmax_points_per_tile = {args.tile_points}\n")
-
-    def command(out: Path, *extra: str) -> list[str]:
-        return [*DVFGEO, "run", "--source", str(scene / "source.laz"), "--target",
-                str(scene / "target.laz"), "--out", str(out), "--config", str(config), "-q",
-                "--progress", "none", "--workers", str(args.workers), *extra]
+    scene, config = tiled_scene(root, args.seed, args.tile_points)
 
     group, peak = Group(f"dvfgeo-bench-oom-{os.getpid()}"), 0
     try:
@@ -165,7 +153,8 @@ def main() -> None:
                       if not args.limit else f"limit {limit / 1e9:.2f} GB")
             kills0, t = group.kills(), time.time()
             log = root / f"{out.name}.log"
-            rc = group.run(command(out, *extra), log, args.timeout)
+            rc = group.run(command(scene, out, args.workers, config, *extra, cluster=True), log,
+                           args.timeout)
             wall = time.time() - t
             if k == 0:
                 peak = group.peak()

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import errno
-from pathlib import Path
 from os import PathLike
+from pathlib import Path
 
 
 class DvfGeoError(Exception):

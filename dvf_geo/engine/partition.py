@@ -98,6 +98,10 @@ def _graph(neighbours: np.ndarray, distances: np.ndarray, k_graph: int, n: int):
     return a, b, w
 
 
+#: Cut pursuit's fewest OpenMP threads (see the module notes).
+_MIN_THREADS = 2
+
+
 @contextmanager
 def _openmp_threads_at_least(n: int):
     """At least ``n`` OpenMP threads for parallel regions started by the calling thread."""
@@ -126,14 +130,14 @@ def _cut(values: np.ndarray, a: np.ndarray, b: np.ndarray, w: np.ndarray,
     a, b, w = a[order], b[order], w[order]
     first_edge = np.searchsorted(a, np.arange(n + 1)).astype(np.uint32)
     y = np.asfortranarray(values.T.astype(np.float32))
-    with _openmp_threads_at_least(2):
+    with _openmp_threads_at_least(_MIN_THREADS):
         comp, _ = cp_d0_dist(
-        values.shape[1], y, first_edge, b.astype(np.uint32),
+            values.shape[1], y, first_edge, b.astype(np.uint32),
             edge_weights=(w * reg).astype(np.float32),
             vert_weights=vertex_weights.astype(np.float32),
             min_comp_weight=float(min_weight), cp_it_max=iterations,
             split_iter_num=split_iterations, verbose=False,
-            max_num_threads=threads if threads != 1 else 2, balance_parallel_split=True)
+            max_num_threads=threads if threads != 1 else _MIN_THREADS, balance_parallel_split=True)
     return np.asarray(comp, dtype=np.int64)
 
 

@@ -90,8 +90,12 @@ class MotionCovariance:
         a = y - self.centre[g]
         self.scale = np.maximum(np.sqrt(np.bincount(g, np.sum(a * a, 1), minlength=n) / cnt),
                                 1e-3)        # rotations in metres at the motion's extent
-        d, j = tree.query(y, k=1, distance_upper_bound=inlier_distance, workers=-1)
-        ok = np.isfinite(d)
+        # one search serves the fit (within the inlier distance) and the alternatives' test
+        # (within each voxel's reach, :func:`local_reach`)
+        tau = local_reach(xyz, neighbours, inlier_distance)
+        reach = float(tau[vox].max()) if len(vox) else inlier_distance
+        d, j = tree.query(y, k=1, distance_upper_bound=reach, workers=-1)
+        ok = d < inlier_distance
         jj = np.where(ok, j, 0)
         nq = tgt_normals[jj]
         r = np.where(ok, np.einsum("ij,ij->i", y - tgt[jj], nq), 0.0)
@@ -111,8 +115,7 @@ class MotionCovariance:
         if self._held is not None:
             H = H + self._anchor_information()
         self.theta = self._invert(H, np.ones(n))
-        tau = local_reach(xyz, neighbours, inlier_distance)
-        cost = _truncated_cost(y, tau[vox], tree, tgt, tgt_normals)
+        cost = _truncated_cost(y, tau[vox], tree, tgt, tgt_normals, (d, j))
         self.alt_R, self.alt_t = self._plausible(
             xyz, vox, g, neighbours, R, t, tree, tgt, tgt_normals, tau,
             np.bincount(g, cost, minlength=n), var * self.inflation)
@@ -275,10 +278,13 @@ def local_reach(xyz: np.ndarray, neighbours: np.ndarray, distance: float) -> np.
 
 
 def _truncated_cost(y: np.ndarray, tau: np.ndarray, tree: cKDTree, tgt: np.ndarray,
-                    tgt_normals: np.ndarray) -> np.ndarray:
+                    tgt_normals: np.ndarray,
+                    nearest: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Squared distance of each moved voxel ``y`` to the nearest target voxel's tangent
-    plane, truncated at ``tau²`` (also where no target voxel lies within ``tau``)."""
-    d, j = tree.query(y, k=1, distance_upper_bound=float(tau.max()), workers=-1)
+    plane, truncated at ``tau²`` (also where no target voxel lies within ``tau``).
+    ``nearest``: the distances and indices of a search bounded by ``tau.max()``, if made."""
+    d, j = nearest if nearest is not None else \
+        tree.query(y, k=1, distance_upper_bound=float(tau.max()), workers=-1)
     hit = d <= tau
     jj = np.where(hit, j, 0)
     r = np.einsum("ij,ij->i", y - tgt[jj], tgt_normals[jj])
