@@ -23,7 +23,8 @@ from .epoch import TileMatches, prepare_epoch
 from .fine import apply
 from .integrate import integrate_levels, motion_key, select_locally
 from .levels import VOXEL_FIELDS, estimate_level, no_motions
-from .uncertainty import MotionCovariance, calibrated, cylinder_distance, local_scatter
+from .uncertainty import (MotionCovariance, calibrated, cylinder_distance, disagreement,
+                          local_scatter)
 from .unexplained import fill_components, unexplained_pass
 
 
@@ -166,7 +167,8 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
     with timer.stage("uncertainty"):
         cov, normal, nd, nvar = _uncertainty(src, tgt, chosen_v, vox, pv, s_local, disp, tree,
                                              cfg, stats, _anchors(per_level, cfg.levels),
-                                             degenerate[pv] & (chosen > 0))
+                                             degenerate[pv] & (chosen > 0),
+                                             [(r["R"], r["t"], r["valid"]) for r in per_level])
     progress("tile done", 1.0)
     stats["estimated_points"] = int((chosen > 0).sum())
     return TileEstimate(disp, chosen.astype(np.uint8), patch, vox["madd"][pv], vox["rmse"][pv],
@@ -188,7 +190,8 @@ def _anchors(per_level: list[dict], levels) -> tuple[np.ndarray, ...] | None:
 def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
                  s_local: np.ndarray, disp: np.ndarray, tree: cKDTree, cfg: RunConfig,
                  stats: dict, anchors: tuple[np.ndarray, ...] | None = None,
-                 degenerate: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+                 degenerate: np.ndarray | None = None,
+                 levels: list | None = None) -> tuple[np.ndarray, ...]:
     """Per point: the vector's covariance (N, 6), the normal, the normal distance and its
     variance (see :mod:`.uncertainty`); ``disp`` of the ``degenerate`` points (least
     translations) loses its components along their free directions, in place."""
@@ -200,13 +203,18 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
     mc = MotionCovariance(src.ds.xyz, src.neighbours, motion, vox["R"], vox["t"], tree,
                           tgt.ds.xyz, tgt.normals, cfg.fine.inlier_factor * v, held)
     full = mc.at(pv, s_local, vox["R"][pv], vox["t"][pv])
+    if levels:
+        full += disagreement(s_local, s_local + disp, pv, levels)
     has = np.isfinite(disp).all(axis=1)
     scatter = np.zeros((len(chosen_v), 3, 3))
     est_v = np.flatnonzero(chosen_v > 0)
     scatter[est_v] = local_scatter(src.normals, src.neighbours, est_v)
     scatter[vox["anchored"] & (chosen_v > 0)] = np.eye(3)    # the images fix the rest
     sd = np.where(mc.group >= 0, mc.residual_sd[np.maximum(mc.group, 0)], np.nan)
-    full = calibrated(full, scatter[pv], sd[pv], disp)
+    # the fit alone speaks for the normal component; a direction that the neighbourhood
+    # leaves free is free for the vector
+    fit = calibrated(full, scatter[pv], sd[pv], disp)
+    full = calibrated(full + mc.free_at(pv), scatter[pv], sd[pv], disp)
     if degenerate is not None and degenerate.any():
         # a least translation is a distance along the point's normal, and only that: it
         # starts from no motion and never searched along the surface, so a shift along it
@@ -214,7 +222,7 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
         # were more often wrong than right)
         n = src.normals[pv[degenerate]].astype(np.float64)
         n /= np.linalg.norm(n, axis=1, keepdims=True)      # exactly: I - n nᵀ stays PSD
-        var = np.einsum("ni,nij,nj->n", n, full[degenerate], n)
+        var = np.einsum("ni,nij,nj->n", n, fit[degenerate], n)
         known = var < DETERMINED_LIMIT
         along = np.einsum("ni,nj->nij", n, n)
         full[degenerate] = np.where(known[:, None, None], var[:, None, None] * along
@@ -228,7 +236,7 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
     # the M3C2-like cylinder: a vector free along the surface says little about the normal
     # of a point whose normal leans into the free directions
     nvar = np.full(len(pv), np.nan)
-    nvar[has] = np.einsum("ni,nij,nj->n", normal[has], full[has], normal[has])
+    nvar[has] = np.einsum("ni,nij,nj->n", normal[has], fit[has], normal[has])
     use_vector = has & (nvar <= v * v)
     cyl = np.zeros(len(chosen_v), bool)
     cyl[pv[~use_vector]] = True

@@ -9,8 +9,11 @@ about the six parameters, H = Σ JᵀJ, scaled by the fit's residual variance an
 correlation of neighbouring residuals (they are not independent measurements), gives the
 parameters' covariance; at a point p with offset a_p it is G Σθ Gᵀ with G = [-[a_p]×, I].
 Directions that the residuals do not fix (a plane's in-plane shift and turn, a ridge's
-axis) carry :data:`FREE_VARIANCE`. ``docs/uncertainty.md`` states the model and what it
-assumes.
+axis) carry :data:`FREE_VARIANCE`; so do the directions along which a shift by the reach
+leaves a voxel's neighbourhood fitting as well (:meth:`MotionCovariance._local`), and the
+directions along which the cost is flatter than its curvature says are widened to what it
+excludes (:meth:`MotionCovariance._profile`). ``docs/uncertainty.md`` states the model and
+what it assumes.
 
 Every source voxel whose target surface is within reach also gets a distance along its
 own normal: the vector's normal component where it has a vector, else an M3C2-like
@@ -23,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..dimensions import CHI2_6_95, FREE_VARIANCE, within_95
+from ..dimensions import CHI2_6_95, CHI2_95, DETERMINED_LIMIT, FREE_VARIANCE, within_95
 from .fine import LOCAL_MIN_SCATTER
 from .groups import expand_groups, group_outer_sums
 
@@ -39,6 +42,8 @@ RESIDUAL_FLOOR, RELATIVE_ERROR = 1.5, 0.02
 #: Candidate motions tested against each motion's own fit: no motion and the motions of
 #: its neighbouring voxels, at most this many in all.
 ALTERNATIVES = 4
+#: Doublings of the shift that tests how far a motion slides along its loosest directions.
+PROFILE_ROUNDS = 6
 #: Cylinder of the M3C2-like normal distance, in voxels: radius and half-length.
 CYLINDER_RADIUS, CYLINDER_HALF_LENGTH = 2.5, 5.0
 _CYLINDER_VOXELS = 32          # nearest voxels searched for each cylinder
@@ -116,9 +121,14 @@ class MotionCovariance:
             H = H + self._anchor_information()
         self.theta = self._invert(H, np.ones(n))
         cost = _truncated_cost(y, tau[vox], tree, tgt, tgt_normals, (d, j))
+        cost0 = np.bincount(g, cost, minlength=n)
+        self.loose = np.zeros((len(xyz), 3, 3))
+        self._profile(y, g, tau[vox], tree, tgt, tgt_normals, cost0, var * self.inflation)
+        self._local(y, vox, g, neighbours, tau[vox], tree, tgt, tgt_normals, cost,
+                    var * self.inflation)
         self.alt_R, self.alt_t = self._plausible(
-            xyz, vox, g, neighbours, R, t, tree, tgt, tgt_normals, tau,
-            np.bincount(g, cost, minlength=n), var * self.inflation)
+            xyz, vox, g, neighbours, R, t, tree, tgt, tgt_normals, tau, cost0,
+            var * self.inflation)
 
     def _correlation(self, vox: np.ndarray, r: np.ndarray, ok: np.ndarray,
                      neighbours: np.ndarray, var: np.ndarray) -> np.ndarray:
@@ -189,6 +199,82 @@ class MotionCovariance:
         d = np.sum((y_alt - q[ai]) ** 2, axis=1) - np.sum((y_own - q[ai]) ** 2, axis=1)
         return np.bincount(rep, d, minlength=len(owner)) / var
 
+    def _profile(self, y: np.ndarray, g: np.ndarray, tau: np.ndarray, tree: cKDTree,
+                 tgt: np.ndarray, tgt_normals: np.ndarray, cost0: np.ndarray,
+                 var: np.ndarray) -> None:
+        """Widen each motion's translation variance along its two loosest directions to
+        what the data actually exclude (in place, ``theta``).
+
+        The information matrix is a local curvature: noisy normals on smooth ground lend it
+        a grip along the surface that the cost itself does not have. So each motion is
+        shifted along those directions by twice its claimed 95 % half-width (at least its
+        residual standard deviation), doubling while the shifted motion still fits within
+        the 95 % profile-likelihood bound (truncated squared residuals over χ²₁ times the
+        residual variance, image anchors included); the largest plausible shift δ becomes
+        the standard deviation along that direction."""
+        n = len(self.ids)
+        if n == 0:
+            return
+        lam, U = np.linalg.eigh(self.theta[:, 3:, 3:])
+        order = np.argsort(g, kind="stable")
+        start = np.r_[0, np.cumsum(np.bincount(g, minlength=n))]
+        for k in (1, 2):
+            u = U[:, :, k]
+            shift = np.maximum(2.0 * np.sqrt(CHI2_95[1] * lam[:, k]), self.residual_sd)
+            live = np.flatnonzero(lam[:, k] < DETERMINED_LIMIT)
+            widest = np.zeros(n)
+            for _ in range(PROFILE_ROUNDS):
+                if len(live) == 0:
+                    break
+                owner = np.r_[live, live]
+                off = np.r_[shift[live], -shift[live]][:, None] * u[owner]
+                rep, pos = expand_groups(start, owner)
+                vx = order[pos]
+                c = np.bincount(rep, _truncated_cost(y[vx] + off[rep], tau[vx], tree, tgt,
+                                                     tgt_normals), minlength=len(owner))
+                f = self.first[owner]
+                excess = (c - cost0[owner]) / var[owner] \
+                    + self._anchor_excess(owner, self._R[f], self._t[f] + off)
+                ok = (excess <= CHI2_95[1]).reshape(2, -1).any(0)
+                live = live[ok]
+                widest[live] = shift[live]
+                shift[live] *= 2.0
+            grow = np.maximum(widest * widest - lam[:, k], 0.0)
+            self.theta[:, 3:, 3:] += grow[:, None, None] * np.einsum("ni,nj->nij", u, u)
+
+    def _local(self, y: np.ndarray, vox: np.ndarray, g: np.ndarray, neighbours: np.ndarray,
+               tau: np.ndarray, tree: cKDTree, tgt: np.ndarray, tgt_normals: np.ndarray,
+               cost: np.ndarray, var: np.ndarray) -> None:
+        """Mark the loose directions that a voxel's own neighbourhood does not verify
+        (``loose``: per voxel, the projector onto them).
+
+        A patch's rough parts fix its motion along the surface for all of it; a smooth
+        part of it follows by the rigid assumption alone. Shifted by its reach along the
+        motion's two loosest directions, a voxel and its neighbours of the same motion
+        fitting within the 95 % profile bound (as in :meth:`_profile`) leave that
+        direction free there. Motions held by image anchors are verified by the images."""
+        V = len(self.group)
+        if neighbours.shape[1] == 0 or len(vox) == 0:
+            return
+        lam, U = np.linalg.eigh(self.theta[:, 3:, 3:])
+        held = np.zeros(len(self.ids), bool)
+        if self._held is not None:
+            held[self._held[0]] = True
+        nb = np.where((neighbours[vox] >= 0) & (neighbours[vox] < V), neighbours[vox], V)
+        g_all = np.r_[self.group, -1]
+        same = g_all[nb] == g[:, None]
+        for k in (1, 2):
+            u = U[g, :, k]
+            free = np.zeros(len(vox), bool)
+            for sign in (1.0, -1.0):
+                c = _truncated_cost(y + sign * tau[:, None] * u, tau, tree, tgt, tgt_normals)
+                d_all = np.zeros(V + 1)
+                d_all[vox] = c - cost
+                excess = (c - cost + np.sum(np.where(same, d_all[nb], 0.0), axis=1)) / var[g]
+                free |= excess <= CHI2_95[1]
+            free &= (lam[g, k] < DETERMINED_LIMIT) & ~held[g]
+            self.loose[vox[free]] += np.einsum("ni,nj->nij", u[free], u[free])
+
     def _plausible(self, xyz, vox, g, neighbours, R, t, tree, tgt, tgt_normals,
                    tau: float, cost0: np.ndarray, var: np.ndarray):
         """Per motion, the other motions that fit its voxels about as well (see
@@ -240,6 +326,11 @@ class MotionCovariance:
         v = np.minimum(v, FREE_VARIANCE)
         return np.einsum("nik,nk,njk->nij", V, v, V)
 
+    def free_at(self, voxel: np.ndarray) -> np.ndarray:
+        """(P, 3, 3) :data:`FREE_VARIANCE` along the directions that the neighbourhood of
+        each point's voxel leaves free (:meth:`_local`), to add to :meth:`at`."""
+        return FREE_VARIANCE * self.loose[voxel]
+
     def at(self, voxel: np.ndarray, points: np.ndarray, R: np.ndarray,
            t: np.ndarray) -> np.ndarray:
         """(P, 3, 3) covariance of the displacement of ``points`` of the given voxels.
@@ -263,6 +354,24 @@ class MotionCovariance:
                 off = np.einsum("nij,nj->ni", Rk[on], p[on]) + tk[on] - moved[on]
                 out[sel[on]] += 0.5 * np.einsum("ni,nj->nij", off, off)
         return out
+
+
+def disagreement(points: np.ndarray, moved: np.ndarray, voxel: np.ndarray,
+                 motions: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> np.ndarray:
+    """(P, 3, 3) mixture term of the other answers the levels give for the same points.
+
+    ``motions``: per level, its (V, 3, 3) rotations, (V, 3) translations and (V,) validity
+    per voxel. Where a level holds a valid motion of a point's ``voxel`` that moves it
+    elsewhere than ``moved``, the engine has two answers for it and the data chose one by
+    priority, not by a test: half the outer product of their offset is added, as for a
+    plausible alternative."""
+    out = np.zeros((len(points), 3, 3))
+    for R, t, valid in motions:
+        sel = np.flatnonzero(valid[voxel] & np.isfinite(moved).all(axis=1))
+        v = voxel[sel]
+        off = np.einsum("nij,nj->ni", R[v], points[sel]) + t[v] - moved[sel]
+        out[sel] += 0.5 * np.einsum("ni,nj->nij", off, off)
+    return out
 
 
 def local_reach(xyz: np.ndarray, neighbours: np.ndarray, distance: float) -> np.ndarray:

@@ -241,3 +241,25 @@ def test_the_alternatives_reach_widens_where_the_voxels_lie_sparser():
     np.testing.assert_allclose(np.median(sparse), 0.9)
     assert reach.min() >= 0.3
     np.testing.assert_array_equal(local_reach(xyz, nb[:, :0], 0.3), 0.3)
+
+
+def test_a_smooth_part_of_a_rough_patch_leaves_the_in_plane_directions_free():
+    """One motion over a bumpy half and a flat half: the bumps fix the whole motion, but the
+    flat half's own neighbourhood verifies no shift along it, so its points keep only the
+    normal direction; the bumpy half stays fully determined."""
+    xyz, nrm = _surface("bumps", n=60)
+    flat = xyz[:, 0] >= 6.0
+    xyz[flat, 2], nrm[flat] = 0.0, [0.0, 0.0, 1.0]
+    rng = np.random.default_rng(6)
+    tgt = xyz + rng.normal(0, 0.005, xyz.shape) * nrm
+    n = len(xyz)
+    R, t = np.tile(np.eye(3), (n, 1, 1)), np.zeros((n, 3))
+    nb = cKDTree(xyz).query(xyz, k=9)[1][:, 1:]
+    mc = MotionCovariance(xyz, nb, np.zeros(n, np.int64), R, t, cKDTree(tgt), tgt, nrm, 0.5)
+    cov = mc.at(np.arange(n), xyz, R, t) + mc.free_at(np.arange(n))
+    rank = (np.linalg.eigvalsh(cov) < 1e4).sum(1)
+    inner = xyz[:, 0] >= 7.0                        # away from the bumps' edge
+    assert (rank[inner] == 1).mean() > 0.85          # a window's noise may still exclude
+    assert (rank[inner] < 3).mean() > 0.99
+    assert (rank[xyz[:, 0] < 5.0] == 3).mean() > 0.95
+
