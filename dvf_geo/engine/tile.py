@@ -213,8 +213,12 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
     sd = np.where(mc.group >= 0, mc.residual_sd[np.maximum(mc.group, 0)], np.nan)
     # the fit alone speaks for the normal component; a direction that the neighbourhood
     # leaves free is free for the vector
+    free = mc.free_at(pv)
+    loose = np.flatnonzero(free.any(axis=(1, 2)))
     fit = calibrated(full, scatter[pv], sd[pv], disp)
-    full = calibrated(full + mc.free_at(pv), scatter[pv], sd[pv], disp)
+    raw, full = full, fit.copy()
+    full[loose] = calibrated(raw[loose] + free[loose], scatter[pv[loose]], sd[pv[loose]],
+                             disp[loose])
     if degenerate is not None and degenerate.any():
         # a least translation is a distance along the point's normal, and only that: it
         # starts from no motion and never searched along the surface, so a shift along it
