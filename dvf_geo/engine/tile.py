@@ -211,22 +211,25 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
     scatter[est_v] = local_scatter(src.normals, src.neighbours, est_v)
     scatter[vox["anchored"] & (chosen_v > 0)] = np.eye(3)    # the images fix the rest
     sd = np.where(mc.group >= 0, mc.residual_sd[np.maximum(mc.group, 0)], np.nan)
-    # the fit alone speaks for the normal component; a direction that the neighbourhood
-    # leaves free is free for the vector
-    free = mc.free_at(pv)
-    loose = np.flatnonzero(free.any(axis=(1, 2)))
+    # the fit alone speaks for the normal component (of the vector and of a least
+    # translation); a direction that the neighbourhood leaves free is free for the vector
     fit = calibrated(full, scatter[pv], sd[pv], disp)
-    raw, full = full, fit.copy()
-    full[loose] = calibrated(raw[loose] + free[loose], scatter[pv[loose]], sd[pv[loose]],
-                             disp[loose])
+    normal = src.normals[pv]
+    nvar = np.full(len(pv), np.nan)
+    nvar[has] = np.einsum("ni,nij,nj->n", normal[has], fit[has], normal[has])
+    if degenerate is not None and degenerate.any():
+        n = src.normals[pv[degenerate]].astype(np.float64)
+        n /= np.linalg.norm(n, axis=1, keepdims=True)      # exactly: I - n nᵀ stays PSD
+        var = np.einsum("ni,nij,nj->n", n, fit[degenerate], n)
+    loose = np.flatnonzero(mc.loose.any(axis=(1, 2))[pv])
+    fit[loose] = calibrated(full[loose] + mc.free_at(pv[loose]), scatter[pv[loose]],
+                            sd[pv[loose]], disp[loose])
+    full = fit
     if degenerate is not None and degenerate.any():
         # a least translation is a distance along the point's normal, and only that: it
         # starts from no motion and never searched along the surface, so a shift along it
         # beyond the relief's reach goes unseen (the development scenes: its in-plane parts
         # were more often wrong than right)
-        n = src.normals[pv[degenerate]].astype(np.float64)
-        n /= np.linalg.norm(n, axis=1, keepdims=True)      # exactly: I - n nᵀ stays PSD
-        var = np.einsum("ni,nij,nj->n", n, fit[degenerate], n)
         known = var < DETERMINED_LIMIT
         along = np.einsum("ni,nj->nij", n, n)
         full[degenerate] = np.where(known[:, None, None], var[:, None, None] * along
@@ -235,12 +238,9 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
         disp[degenerate] = np.where(known[:, None], np.einsum(
             "nij,nj->ni", along, disp[degenerate]), 0.0)
     cov = packed_covariance(full)
-    normal = src.normals[pv]
     # the vector's normal component where the vector determines it (within a voxel), else
     # the M3C2-like cylinder: a vector free along the surface says little about the normal
     # of a point whose normal leans into the free directions
-    nvar = np.full(len(pv), np.nan)
-    nvar[has] = np.einsum("ni,nij,nj->n", normal[has], fit[has], normal[has])
     use_vector = has & (nvar <= v * v)
     cyl = np.zeros(len(chosen_v), bool)
     cyl[pv[~use_vector]] = True
