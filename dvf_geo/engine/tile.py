@@ -217,7 +217,8 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
     normal = src.normals[pv]
     nvar = np.full(len(pv), np.nan)
     nvar[has] = np.einsum("ni,nij,nj->n", normal[has], fit[has], normal[has])
-    if degenerate is not None and degenerate.any():
+    least = degenerate is not None and bool(degenerate.any())
+    if least:
         n = src.normals[pv[degenerate]].astype(np.float64)
         n /= np.linalg.norm(n, axis=1, keepdims=True)      # exactly: I - n nᵀ stays PSD
         var = np.einsum("ni,nij,nj->n", n, fit[degenerate], n)
@@ -225,7 +226,7 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
     fit[loose] = calibrated(full[loose] + mc.free_at(pv[loose]), scatter[pv[loose]],
                             sd[pv[loose]], disp[loose])
     full = fit
-    if degenerate is not None and degenerate.any():
+    if least:
         # a least translation is a distance along the point's normal, and only that: it
         # starts from no motion and never searched along the surface, so a shift along it
         # beyond the relief's reach goes unseen (the development scenes: its in-plane parts

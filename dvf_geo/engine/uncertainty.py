@@ -114,7 +114,8 @@ class MotionCovariance:
         noise2 = float(np.median(var[fitted])) if fitted.any() else (0.1 * inlier_distance) ** 2
         var = np.where(fitted, var, noise2)
         self.residual_sd = np.sqrt(var)
-        self.inflation = self._correlation(vox, r, ok, neighbours, var)
+        window = self._window(vox, neighbours)
+        self.inflation = self._correlation(vox, r, ok, window, var)
         H = H / (var * self.inflation)[:, None, None]
         self._held = self._held_anchors(anchors, R, t) if anchors is not None else None
         if self._held is not None:
@@ -124,34 +125,41 @@ class MotionCovariance:
         cost0 = np.bincount(g, cost, minlength=n)
         self.loose = np.zeros((len(xyz), 3, 3))
         self._profile(y, g, tau[vox], tree, tgt, tgt_normals, cost0, var * self.inflation)
-        self._local(y, vox, g, neighbours, tau[vox], tree, tgt, tgt_normals, cost,
+        self._local(y, vox, g, window, tau[vox], tree, tgt, tgt_normals, cost,
                     var * self.inflation)
         self.alt_R, self.alt_t = self._plausible(
             xyz, vox, g, neighbours, R, t, tree, tgt, tgt_normals, tau, cost0,
             var * self.inflation)
 
+    def _window(self, vox: np.ndarray, neighbours: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Each motion voxel's neighbours (V where none) and which of them hold the same
+        motion: the window of :meth:`_correlation` and :meth:`_local`."""
+        V = len(self.group)
+        nb = np.where((neighbours[vox] >= 0) & (neighbours[vox] < V), neighbours[vox], V)
+        return nb, np.r_[self.group, -1][nb] == self.group[vox][:, None]
+
     def _correlation(self, vox: np.ndarray, r: np.ndarray, ok: np.ndarray,
-                     neighbours: np.ndarray, var: np.ndarray) -> np.ndarray:
+                     window: tuple[np.ndarray, np.ndarray], var: np.ndarray) -> np.ndarray:
         """Per motion, 1 + the summed correlation of a residual with its neighbours'.
 
         The variance of a least-squares fit to residuals correlated over a window grows
         by about that factor over the fit to independent ones (effective number of
         points: N over the factor)."""
         n, V = len(self.ids), len(self.group)
-        if neighbours.shape[1] == 0 or len(vox) == 0:
+        nb, same = window
+        if nb.shape[1] == 0 or len(vox) == 0:
             return np.ones(n)
         r_all, ok_all = np.zeros(V + 1), np.zeros(V + 1, bool)
         r_all[vox], ok_all[vox] = r, ok
-        g_all = np.r_[self.group, -1]
-        nb = np.where((neighbours[vox] >= 0) & (neighbours[vox] < V), neighbours[vox], V)
         g = self.group[vox]
-        same = ok[:, None] & ok_all[nb] & (g_all[nb] == g[:, None])
+        same = ok[:, None] & ok_all[nb] & same
         prod = np.where(same, r[:, None] * r_all[nb], 0.0)
         pairs = np.bincount(g, same.sum(1), minlength=n)
         with np.errstate(invalid="ignore", divide="ignore"):
             rho = np.bincount(g, prod.sum(1), minlength=n) / (pairs * var)
         rho = np.clip(np.nan_to_num(rho), 0.0, 1.0)
-        return 1.0 + neighbours.shape[1] * rho
+        return 1.0 + nb.shape[1] * rho
 
     def _held_anchors(self, anchors, R: np.ndarray, t: np.ndarray):
         """The anchors (lifted image matches ``p`` → ``q`` of the motions ``motion``) of
@@ -242,9 +250,10 @@ class MotionCovariance:
             grow = np.maximum(widest * widest - lam[:, k], 0.0)
             self.theta[:, 3:, 3:] += grow[:, None, None] * np.einsum("ni,nj->nij", u, u)
 
-    def _local(self, y: np.ndarray, vox: np.ndarray, g: np.ndarray, neighbours: np.ndarray,
-               tau: np.ndarray, tree: cKDTree, tgt: np.ndarray, tgt_normals: np.ndarray,
-               cost: np.ndarray, var: np.ndarray) -> None:
+    def _local(self, y: np.ndarray, vox: np.ndarray, g: np.ndarray,
+               window: tuple[np.ndarray, np.ndarray], tau: np.ndarray, tree: cKDTree,
+               tgt: np.ndarray, tgt_normals: np.ndarray, cost: np.ndarray,
+               var: np.ndarray) -> None:
         """Mark the loose directions that a voxel's own neighbourhood does not verify
         (``loose``: per voxel, the projector onto them).
 
@@ -254,15 +263,13 @@ class MotionCovariance:
         fitting within the 95 % profile bound (as in :meth:`_profile`) leave that
         direction free there. Motions held by image anchors are verified by the images."""
         V = len(self.group)
-        if neighbours.shape[1] == 0 or len(vox) == 0:
+        nb, same = window
+        if nb.shape[1] == 0 or len(vox) == 0:
             return
         lam, U = np.linalg.eigh(self.theta[:, 3:, 3:])
         held = np.zeros(len(self.ids), bool)
         if self._held is not None:
             held[self._held[0]] = True
-        nb = np.where((neighbours[vox] >= 0) & (neighbours[vox] < V), neighbours[vox], V)
-        g_all = np.r_[self.group, -1]
-        same = g_all[nb] == g[:, None]
         for k in (1, 2):
             u = U[g, :, k]
             free = np.zeros(len(vox), bool)
@@ -345,14 +352,13 @@ class MotionCovariance:
         G = np.concatenate([-_cross_matrix(a) / self.scale[gs][:, None, None],
                             np.broadcast_to(np.eye(3), (len(sel), 3, 3))], axis=2)
         out[sel] = np.einsum("nij,njk,nlk->nil", G, self.theta[gs], G)
-        # a plausible alternative motion makes a mixture: half its offset's outer product
+        # a plausible alternative motion makes a mixture (:func:`_mixture`)
         p, moved = points[sel], a + self.centre[gs]
         for k in range(ALTERNATIVES):
             Rk, tk = self.alt_R[gs, k], self.alt_t[gs, k]
             on = np.isfinite(tk).all(axis=1)
             if on.any():
-                off = np.einsum("nij,nj->ni", Rk[on], p[on]) + tk[on] - moved[on]
-                out[sel[on]] += 0.5 * np.einsum("ni,nj->nij", off, off)
+                out[sel[on]] += _mixture(Rk[on], tk[on], p[on], moved[on])
         return out
 
 
@@ -369,9 +375,17 @@ def disagreement(points: np.ndarray, moved: np.ndarray, voxel: np.ndarray,
     for R, t, valid in motions:
         sel = np.flatnonzero(valid[voxel] & np.isfinite(moved).all(axis=1))
         v = voxel[sel]
-        off = np.einsum("nij,nj->ni", R[v], points[sel]) + t[v] - moved[sel]
-        out[sel] += 0.5 * np.einsum("ni,nj->nij", off, off)
+        out[sel] += _mixture(R[v], t[v], points[sel], moved[sel])
     return out
+
+
+def _mixture(R: np.ndarray, t: np.ndarray, points: np.ndarray, moved: np.ndarray
+             ) -> np.ndarray:
+    """(P, 3, 3) half the outer product of the offset between where the other motion
+    (``R``, ``t``) and the estimate (``moved``) take ``points``: the second moment about
+    the estimate of a mixture that gives the other motion half the weight."""
+    off = np.einsum("nij,nj->ni", R, points) + t - moved
+    return 0.5 * np.einsum("ni,nj->nij", off, off)
 
 
 def local_reach(xyz: np.ndarray, neighbours: np.ndarray, distance: float) -> np.ndarray:
