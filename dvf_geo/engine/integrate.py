@@ -1,11 +1,15 @@
 """Integration of the partition levels: level 1 where valid, else level 2, else level 3;
-then every voxel near a boundary of motions takes the neighbouring motion that fits it best.
+then every voxel near a boundary of motions takes the neighbouring motion that fits it best;
+at the end, a voxel that nothing explains takes its patch's least translation where its own
+window fits it (:func:`local_least`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+from .sampling import local_reach
 
 
 def integrate_levels(valid: list[np.ndarray], levels: tuple[int, ...]) -> np.ndarray:
@@ -170,13 +174,15 @@ def window_residual(xyz: np.ndarray, neighbours: np.ndarray, centre: np.ndarray,
     w = min(window, neighbours.shape[1])
     win = np.column_stack([centre, neighbours[centre, :w]])               # (P, w+1)
     moved = (xyz[win] @ np.transpose(R, (0, 2, 1)) + t[:, None, :]).reshape(-1, 3)
+    reach = np.repeat(np.broadcast_to(np.asarray(inlier_distance, np.float64),
+                                      (len(centre),)), w + 1)
     # a bounded search is faster; what lies beyond the bound counts as the bound anyway
-    d, j = tree.query(moved, k=1, distance_upper_bound=inlier_distance * (1 + 1e-9),
-                      workers=-1)
-    hit = d <= inlier_distance
+    d, j = tree.query(moved, k=1, distance_upper_bound=float(reach.max(initial=0.0))
+                      * (1 + 1e-9), workers=-1)
+    hit = d <= reach
     j = np.where(hit, j, 0)
     res = np.abs(np.einsum("ij,ij->i", moved - tgt[j], tgt_normals[j]))
-    res = np.where(hit, res, inlier_distance)
+    res = np.where(hit, res, reach)
     res = res.reshape(len(centre), w + 1)
     if trim > 0:
         res = np.sort(res, axis=1)[:, :max(w + 1 - trim, 1)]
@@ -250,4 +256,41 @@ def fill_motions(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarray, t: np.n
     top = top[top >= 0]
     good = top[score[top] <= limit]
     take[vi[good]] = cj[good]
+    return take
+
+
+def local_least(xyz: np.ndarray, neighbours: np.ndarray, chosen: np.ndarray, R: np.ndarray,
+                t: np.ndarray, candidates: list[dict], tree, tgt: np.ndarray,
+                tgt_normals: np.ndarray, inlier_distance: float, max_ratio: float,
+                rng: np.random.Generator) -> np.ndarray:
+    """(V,) which of ``candidates`` each voxel without a motion takes (-1: none).
+
+    ``candidates``: per level (in priority order) the least translation of every voxel's
+    patch (``R``, ``t``, ``ok``, see :func:`.levels.estimate_level`; None: none). A patch's
+    least translation is tested on the patch as a whole; where that fails (a part of the
+    patch shadowed in the target, a part that moved, sparse far-range ground whose target
+    voxels lie beyond the inlier distance), a voxel still takes it if its window fits it
+    within ``max_ratio`` times the window residual of the voxels that have a motion
+    (``chosen`` > 0, under ``R``, ``t``), the test of local motion selection. Where the
+    voxels lie sparser than the tile's typical spacing, the inlier distance and the limit
+    widen by the same ratio (:func:`.sampling.local_reach`): the scan's own scale there.
+    """
+    take = np.full(len(xyz), -1, np.int64)
+    est = np.flatnonzero(chosen > 0)
+    left = np.flatnonzero(chosen == 0)
+    if len(est) == 0 or len(left) == 0 or neighbours.shape[1] == 0:
+        return take
+    limit = max_ratio * reference_residual(xyz, neighbours, est, R, t, tree, tgt, tgt_normals,
+                                           inlier_distance, rng)
+    reach = local_reach(xyz, neighbours, inlier_distance)
+    for k, c in enumerate(candidates):
+        if c is None:
+            continue
+        test = left[c["ok"][left]]
+        if len(test) == 0:
+            continue
+        fits = window_residual(xyz, neighbours, test, c["R"][test], c["t"][test], tree, tgt,
+                               tgt_normals, reach[test]) <= limit * reach[test] / inlier_distance
+        take[test[fits]] = k
+        left = left[take[left] < 0]
     return take

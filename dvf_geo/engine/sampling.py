@@ -59,3 +59,15 @@ def voxel_downsample(xyz: np.ndarray, size: float, grey: np.ndarray | None = Non
                                 for k in range(3)]) / counts[:, None]
     g = None if grey is None else (np.bincount(inverse, grey, minlength=n) / counts)
     return Downsampled(centroid, g, inverse.astype(np.int64), counts.astype(np.int64), size)
+
+
+def local_reach(xyz: np.ndarray, neighbours: np.ndarray, distance: float) -> np.ndarray:
+    """(V,) ``distance`` per voxel, widened where the voxels lie sparser than the tile's
+    typical spacing (by the ratio of the voxel's spacing to the median)."""
+    if neighbours.shape[1] == 0 or len(xyz) == 0:
+        return np.full(len(xyz), distance)
+    k = min(3, neighbours.shape[1])
+    nb = np.clip(neighbours[:, :k], 0, len(xyz) - 1)
+    spacing = np.median(np.linalg.norm(xyz[nb] - xyz[:, None, :], axis=2), axis=1)
+    typical = max(float(np.median(spacing)), 1e-12)
+    return distance * np.maximum(spacing / typical, 1.0)

@@ -21,7 +21,7 @@ from .coarse3d import PointMatches, feature_matches
 from .descriptors import make_descriptor
 from .epoch import TileMatches, prepare_epoch
 from .fine import apply
-from .integrate import integrate_levels, motion_key, select_locally
+from .integrate import integrate_levels, local_least, motion_key, select_locally
 from .levels import VOXEL_FIELDS, estimate_level, no_motions
 from .uncertainty import (MotionCovariance, calibrated, cylinder_distance, disagreement,
                           local_scatter)
@@ -158,6 +158,25 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
             vox[f][sel] = per_level[k][f][sel]
         chosen_v[sel] = lev
         stats[f"level{lev}"]["degenerate_voxels"] = int(sel.sum())
+    # what is still left takes a level's least translation of its patch voxel by voxel,
+    # where the voxel's window fits it (the patch as a whole failed): never less than M3C2
+    with timer.stage("local_least"):
+        pick = local_least(src.ds.xyz, src.neighbours, chosen_v, vox["R"], vox["t"],
+                           [r.get("least") for r in per_level], tree, tgt.ds.xyz, tgt.normals,
+                           cfg.fine.inlier_factor * voxel, cfg.fine.max_rmse_ratio, rng)
+        offset = int(vox["patch"].max()) + 1          # motions apart from the patches'
+        for k, lev in enumerate(cfg.levels):
+            sel = pick == k
+            if not sel.any():
+                continue
+            least = per_level[k]["least"]
+            vox["R"][sel], vox["t"][sel] = least["R"][sel], least["t"][sel]
+            vox["patch"][sel] = per_level[k]["patch"][sel] + offset
+            vox["rmse"][sel], vox["frac"][sel] = least["rmse"][sel], least["frac"][sel]
+            vox["madd"][sel], vox["anchored"][sel] = np.nan, False
+            chosen_v[sel] = lev
+            degenerate |= sel
+            stats[f"level{lev}"]["local_least_voxels"] = int(sel.sum())
     # every original point takes the motion of its voxel
     pv = src.ds.point_voxel
     chosen = chosen_v[pv]

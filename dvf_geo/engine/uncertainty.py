@@ -29,6 +29,7 @@ from scipy.spatial import cKDTree
 from ..dimensions import CHI2_6_95, CHI2_95, DETERMINED_LIMIT, FREE_VARIANCE, within_95
 from .fine import LOCAL_MIN_SCATTER
 from .groups import expand_groups, group_outer_sums
+from .sampling import local_reach
 
 #: Relative size of an information eigenvalue below which its direction counts as free.
 _FREE_RATIO = 1e-7
@@ -386,18 +387,6 @@ def _mixture(R: np.ndarray, t: np.ndarray, points: np.ndarray, moved: np.ndarray
     the estimate of a mixture that gives the other motion half the weight."""
     off = np.einsum("nij,nj->ni", R, points) + t - moved
     return 0.5 * np.einsum("ni,nj->nij", off, off)
-
-
-def local_reach(xyz: np.ndarray, neighbours: np.ndarray, distance: float) -> np.ndarray:
-    """(V,) ``distance`` per voxel, widened where the voxels lie sparser than the tile's
-    typical spacing (by the ratio of the voxel's spacing to the median)."""
-    if neighbours.shape[1] == 0 or len(xyz) == 0:
-        return np.full(len(xyz), distance)
-    k = min(3, neighbours.shape[1])
-    nb = np.clip(neighbours[:, :k], 0, len(xyz) - 1)
-    spacing = np.median(np.linalg.norm(xyz[nb] - xyz[:, None, :], axis=2), axis=1)
-    typical = max(float(np.median(spacing)), 1e-12)
-    return distance * np.maximum(spacing / typical, 1.0)
 
 
 def _truncated_cost(y: np.ndarray, tau: np.ndarray, tree: cKDTree, tgt: np.ndarray,

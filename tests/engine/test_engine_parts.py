@@ -340,3 +340,42 @@ def test_example_configuration_is_the_defaults():
     for section, values in RunConfig().to_dict().items():      # and it lists every key
         for key in values if isinstance(values, dict) else [section]:
             assert f"{key} =" in text, f"{section}.{key} missing from {path.name}"
+
+
+def test_local_least_reaches_sparse_ground_and_not_moved_ground():
+    from dvf_geo.engine.integrate import local_least, reference_residual, window_residual
+
+    rng = np.random.default_rng(3)
+
+    def sample(n_dense: int, n_sparse: int) -> np.ndarray:
+        xy = np.vstack([rng.uniform([0, 0], [5, 10], (n_dense, 2)),
+                        rng.uniform([5, 0], [10, 10], (n_sparse, 2))])   # far range: sparse
+        return np.column_stack([xy, 0.3 * np.sin(xy[:, 0] * 1.3) * np.cos(xy[:, 1] * 0.9)
+                                + rng.normal(0, 0.005, len(xy))])
+
+    src, tgt = sample(5000, 550), sample(5000, 550)
+    far = tgt[:, 0] > 8.5
+    tgt[far, 2] += 0.6                               # a part that moved out of reach
+    g = np.column_stack([-0.39 * np.cos(tgt[:, 0] * 1.3) * np.cos(tgt[:, 1] * 0.9),
+                         0.27 * np.sin(tgt[:, 0] * 1.3) * np.sin(tgt[:, 1] * 0.9)])
+    normals = np.column_stack([g, np.ones(len(g))])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    _, nbr = cKDTree(src).query(src, k=13)
+    nbr = nbr[:, 1:]
+    dense = src[:, 0] < 5
+    chosen = dense.astype(np.uint8)                 # the dense ground has its (zero) motion
+    R, t = np.tile(np.eye(3), (len(src), 1, 1)), np.zeros((len(src), 3))
+    least = {"R": R, "t": t, "ok": np.ones(len(src), bool)}
+    args = (src, nbr, chosen, R, t, [None, least], cKDTree(tgt), tgt, normals, 0.12, 2.0,
+            np.random.default_rng(0))
+    take = local_least(*args)
+    assert np.all(take[dense] == -1)                 # what has a motion keeps it
+    sparse_still = (src[:, 0] > 5.5) & (src[:, 0] < 8)
+    assert np.mean(take[sparse_still] == 1) > 0.6    # at the scan's own spacing there
+    assert np.mean(take[src[:, 0] > 9] >= 0) < 0.05  # moved beyond reach: left without
+    # without the spacing-aware reach, nearly all of the sparse ground would be left out
+    i = np.flatnonzero(sparse_still)
+    ref = reference_residual(src, nbr, np.flatnonzero(dense), R, t, cKDTree(tgt), tgt,
+                             normals, 0.12, np.random.default_rng(0))
+    fixed = window_residual(src, nbr, i, R[i], t[i], cKDTree(tgt), tgt, normals, 0.12)
+    assert np.mean(fixed <= 2.0 * ref) < 0.05

@@ -226,7 +226,7 @@ def test_image_anchors_fix_the_in_plane_directions_of_a_flat_patch():
 def test_the_alternatives_reach_widens_where_the_voxels_lie_sparser():
     """Voxels twice and three times sparser than the tile's typical spacing test their
     alternatives with a two and three times wider truncation; the typical ones keep it."""
-    from dvf_geo.engine.uncertainty import local_reach
+    from dvf_geo.engine.sampling import local_reach
 
     parts = []
     for x0, step, n in ((0.0, 0.2, 60), (20.0, 0.4, 12), (40.0, 0.6, 10)):
