@@ -188,11 +188,15 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
                                              cfg, stats, _anchors(per_level, cfg.levels),
                                              degenerate[pv] & (chosen > 0),
                                              [(r["R"], r["t"], r["valid"]) for r in per_level])
+    chosen[~np.isfinite(disp).all(axis=1)] = 0          # no determined direction: none
+    on = chosen > 0
     progress("tile done", 1.0)
-    stats["estimated_points"] = int((chosen > 0).sum())
-    return TileEstimate(disp, chosen.astype(np.uint8), patch, vox["madd"][pv], vox["rmse"][pv],
-                        vox["frac"][pv], (vox["anchored"][pv] & (chosen > 0)).astype(np.uint8),
-                        cov, normal, nd, nvar, degenerate[pv], res, stats)
+    stats["estimated_points"] = int(on.sum())
+    return TileEstimate(disp, chosen.astype(np.uint8), np.where(on, patch, -1),
+                        np.where(on, vox["madd"][pv], np.nan),
+                        np.where(on, vox["rmse"][pv], np.nan), np.where(on, vox["frac"][pv], 0.0),
+                        (vox["anchored"][pv] & on).astype(np.uint8), cov, normal, nd, nvar,
+                        degenerate[pv] & on, res, stats)
 
 
 def _anchors(per_level: list[dict], levels) -> tuple[np.ndarray, ...] | None:
@@ -257,6 +261,12 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
                                     FREE_VARIANCE * np.eye(3))
         disp[degenerate] = np.where(known[:, None], np.einsum(
             "nij,nj->ni", along, disp[degenerate]), 0.0)
+    # a vector that determines no direction at all is no vector (contracts.md: rank 0)
+    some = np.flatnonzero(has & (np.diagonal(full, axis1=1, axis2=2).min(axis=1)
+                                 >= DETERMINED_LIMIT))
+    none = some[np.linalg.eigvalsh(full[some])[:, 0] >= DETERMINED_LIMIT]
+    disp[none], full[none] = np.nan, np.nan
+    has[none] = False
     cov = packed_covariance(full)
     # the vector's normal component where the vector determines it (within a voxel), else
     # the M3C2-like cylinder: a vector free along the surface says little about the normal

@@ -190,6 +190,9 @@ def test_smooth_ground_gets_degenerate_vectors_not_refusals():
                                  est.normal_distance, est.normal_variance, 0.0)
     deg = has & est.degenerate
     assert np.median(unc["DVFRank"][deg]) < 3
+    # a vector is written only where it determines a direction (contracts.md: rank 0, none)
+    assert np.all(unc["DVFRank"][has] > 0)
+    assert np.all(np.isnan(est.displacement[~has])) and np.all(est.patch[~has] == -1)
     assert (largest_sigma(unc)[deg] > 1.0).mean() > 0.9        # the free directions
     dn = np.einsum("ij,ij->i", est.displacement[deg], est.normal[deg])
     assert np.median(np.abs(dn - 0.04 * est.normal[deg, 2])) < 0.005
