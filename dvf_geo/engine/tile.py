@@ -244,7 +244,11 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
     if least:
         n = src.normals[pv[degenerate]].astype(np.float64)
         n /= np.linalg.norm(n, axis=1, keepdims=True)      # exactly: I - n nᵀ stays PSD
-        var = np.einsum("ni,nij,nj->n", n, fit[degenerate], n)
+        # a slip along what the fit leaves free reaches the point's normal where the point
+        # tilts from the patch; no slip is larger than the maximum displacement
+        lam, U = np.linalg.eigh(fit[degenerate])
+        var = np.einsum("nk,nk->n", np.minimum(lam, cfg.max_displacement ** 2),
+                        np.einsum("ni,nik->nk", n, U) ** 2)
     loose = np.flatnonzero(mc.loose.any(axis=(1, 2))[pv])
     fit[loose] = calibrated(full[loose] + mc.free_at(pv[loose]), scatter[pv[loose]],
                             sd[pv[loose]], disp[loose])
