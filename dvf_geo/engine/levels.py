@@ -216,13 +216,11 @@ def estimate_level(src: Epoch, tgt: Epoch, lab_s: np.ndarray, lab_t: np.ndarray,
     # every patch's least translation within reach, for the voxels where it fits locally
     # although the patch as a whole fails (estimate_tile)
     reach = np.linalg.norm(t0, axis=1) <= cfg.max_displacement
-    out["least"] = {"R": np.tile(np.eye(3), (nv, 1, 1)), "t": np.zeros((nv, 3)),
-                    "ok": np.zeros(nv, bool), "rmse": np.full(nv, np.nan),
-                    "frac": np.zeros(nv)}
+    out["least"] = {**no_motions(nv), "ok": np.zeros(nv, bool)}
     lv0 = lab_s[vox]
-    out["least"]["R"][vox], out["least"]["t"][vox] = Rd[lv0], td[lv0]
-    out["least"]["ok"][vox] = reach[lv0]
-    out["least"]["rmse"][vox], out["least"]["frac"][vox] = rd[lv0], fd[lv0]
+    for f, a in (("R", Rd), ("t", td), ("rmse", rd), ("frac", fd), ("ok", reach)):
+        out["least"][f][vox] = a[lv0]
+    out["least"]["patch"][vox] = lv0
     st["degenerate_patches"] = int((~valid & least).sum())
     st["least_change_patches"] = int(simpler.sum())
     lv = lab_s[vox]

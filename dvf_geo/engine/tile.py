@@ -169,11 +169,9 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
             sel = pick == k
             if not sel.any():
                 continue
-            least = per_level[k]["least"]
-            vox["R"][sel], vox["t"][sel] = least["R"][sel], least["t"][sel]
-            vox["patch"][sel] = per_level[k]["patch"][sel] + offset
-            vox["rmse"][sel], vox["frac"][sel] = least["rmse"][sel], least["frac"][sel]
-            vox["madd"][sel], vox["anchored"][sel] = np.nan, False
+            for f in VOXEL_FIELDS:
+                vox[f][sel] = per_level[k]["least"][f][sel]
+            vox["patch"][sel] += offset
             chosen_v[sel] = lev
             degenerate |= sel
             stats[f"level{lev}"]["local_least_voxels"] = int(sel.sum())
