@@ -444,18 +444,18 @@ def _cylinder_side(x: np.ndarray, axes: np.ndarray, shift: np.ndarray, tree: cKD
         dd, idx = dd.reshape(len(c), -1), idx.reshape(len(c), -1)
         found = np.isfinite(dd)
         rel = (pts[np.where(found, idx, 0)] - x[sl, None, :]).astype(np.float32)
-        local = np.einsum("nkj,naj->nka", rel, axes[sl])    # along, tangent 1, tangent 2
+        local = rel @ axes[sl].transpose(0, 2, 1)           # along, tangent 1, tangent 2
         along = local[:, :, 0]
         inside = found & (local[:, :, 1] ** 2 + local[:, :, 2] ** 2 <= r * r) \
             & (np.abs(along - shift[sl, None]) <= h)
         n_in = inside.sum(1)
         w = inside.astype(np.float32)
         with np.errstate(invalid="ignore", divide="ignore"):
-            centre = np.einsum("nk,nka->na", w, local) / n_in[:, None]
+            centre = (w[:, None, :] @ local)[:, 0] / n_in[:, None]
             dev = (local - centre[:, None, :]) * w[:, :, None]
             mean[sl], cnt[sl] = centre[:, 0], n_in
             var[sl] = np.sum(dev[:, :, 0] ** 2, axis=1) / (n_in - 1) / n_in
-            slope[sl] = np.einsum("nk,nka->na", dev[:, :, 0], dev[:, :, 1:]) \
+            slope[sl] = (dev[:, None, :, 0] @ dev[:, :, 1:])[:, 0] \
                 / np.sum(dev[:, :, 1:] ** 2, axis=1)
     return mean, var, cnt, slope
 
