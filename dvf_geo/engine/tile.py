@@ -255,14 +255,11 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
         # a least translation is a distance along the point's normal, and only that: it
         # starts from no motion and never searched along the surface, so a shift along it
         # beyond the relief's reach goes unseen (the development scenes: its in-plane parts
-        # were more often wrong than right)
-        known = var < DETERMINED_LIMIT
+        # were more often wrong than right); where even that is undetermined, the rank-0
+        # rule below removes it
         along = np.einsum("ni,nj->nij", n, n)
-        full[degenerate] = np.where(known[:, None, None], var[:, None, None] * along
-                                    + FREE_VARIANCE * (np.eye(3) - along),
-                                    FREE_VARIANCE * np.eye(3))
-        disp[degenerate] = np.where(known[:, None], np.einsum(
-            "nij,nj->ni", along, disp[degenerate]), 0.0)
+        full[degenerate] = var[:, None, None] * along + FREE_VARIANCE * (np.eye(3) - along)
+        disp[degenerate] = np.einsum("nij,nj->ni", along, disp[degenerate])
     # a vector that determines no direction at all is no vector (contracts.md: rank 0)
     some = np.flatnonzero(has & (np.diagonal(full, axis1=1, axis2=2).min(axis=1)
                                  >= DETERMINED_LIMIT))
