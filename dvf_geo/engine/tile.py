@@ -25,7 +25,7 @@ from .integrate import integrate_levels, local_least, motion_key, select_locally
 from .levels import VOXEL_FIELDS, estimate_level, no_motions
 from .uncertainty import (MotionCovariance, calibrated, cylinder_distance, disagreement,
                           local_scatter)
-from .unexplained import fill_components, unexplained_pass
+from .unexplained import fill_components, split_components, unexplained_pass
 
 
 @dataclass
@@ -137,17 +137,19 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
         with timer.stage("unexplained"):
             r = unexplained_pass(src, tgt, chosen_v > 0, vox["R"], vox["t"], pm, tree, cfg,
                                  rng, stats, focus, (s_local, src_grey, t_local, tgt_grey))
-            sel = ((chosen_v == 0) | r["refit"]) & r["valid"]
-            offset = int(vox["patch"].max()) + 1          # patch ids apart from the levels'
-            for f in VOXEL_FIELDS:
-                vox[f][sel] = r[f][sel]
-            vox["patch"][sel] += offset
-            chosen_v[sel] = 1                 # finer than any level's patches
+            _adopt(chosen_v, vox, r, ((chosen_v == 0) | r["refit"]) & r["valid"])
             eligible = r["component"]
     if eligible is not None and cfg.fine.fill_radius > 0:
         with timer.stage("fill"):
             chosen_v, vox = fill_components(src, tgt, chosen_v, vox, eligible, tree, cfg, rng,
                                             stats)
+    if eligible is not None:
+        with timer.stage("unexplained"):
+            part = split_components(src, tgt, r["context"], chosen_v > 0,
+                                    (s_local, src_grey, t_local, tgt_grey), tree, cfg, rng,
+                                    stats, focus)
+            if part is not None:
+                _adopt(chosen_v, vox, part, (chosen_v == 0) & part["valid"])
     # what nothing else explains takes a level's degenerate motion (finest level first):
     # the surface fixes its normal component, its covariance shows the free directions
     degenerate = np.zeros(nv, bool)
@@ -195,6 +197,16 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
                         np.where(on, vox["rmse"][pv], np.nan), np.where(on, vox["frac"][pv], 0.0),
                         (vox["anchored"][pv] & on).astype(np.uint8), cov, normal, nd, nvar,
                         degenerate[pv] & on, res, stats)
+
+
+def _adopt(chosen_v: np.ndarray, vox: dict, result: dict, sel: np.ndarray) -> None:
+    """The ``sel`` voxels take ``result``'s motions (in place), their patch ids apart from
+    those already given, at level 1 (finer than any level's patches)."""
+    offset = int(vox["patch"].max()) + 1
+    for f in VOXEL_FIELDS:
+        vox[f][sel] = result[f][sel]
+    vox["patch"][sel] += offset
+    chosen_v[sel] = 1
 
 
 def _anchors(per_level: list[dict], levels) -> tuple[np.ndarray, ...] | None:

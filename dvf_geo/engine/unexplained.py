@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 from ..config import RunConfig
 from .coarse3d import PointMatches, feature_matches
 from .epoch import Epoch, TileMatches
-from .fine import rotation_angle
+from .fine import ambiguity, apply, rotation_angle
 from .integrate import fill_motions, motion_key, reference_residual, window_residual
 from .levels import estimate_level
 from .objects import adopt_object_motions, give_object_motions, register_components, within_extent
@@ -78,8 +78,34 @@ def unexplained_pass(src: Epoch, tgt: Epoch, estimated: np.ndarray, R: np.ndarra
     matches = PointMatches(ks[i], kt[j], c)
     lifted = pm.lifted.subset(lab_s[pm.lifted.src] >= 0) if len(pm.lifted) else None
     sub = TileMatches(src, tgt, matches, lifted)
-    out = estimate_level(src, tgt, lab_s, lab_t, "unexplained", matches, sub, tree, cfg, rng,
-                         stats, focus, refine=False)
+    out, taken, unfit = _fit_components(src, tgt, lab_s, lab_t, "unexplained", points, matches,
+                                        sub, tree, cfg, rng, stats, focus, limit)
+    out["refit"] = refit
+    out["component"] = lab_s >= 0
+    out["context"] = (lab_s, lab_t, matches, sub, limit)
+    stats["unexplained"].update({"source_voxels": int((lab_s >= 0).sum()),
+                                 "target_voxels": int((lab_t >= 0).sum()),
+                                 "point_matches": len(matches),
+                                 "object_voxels": len(taken),
+                                 "refit_voxels": int(refit.sum()),
+                                 "refused_voxels": unfit})
+    return out
+
+
+def _fit_components(src: Epoch, tgt: Epoch, lab_s: np.ndarray, lab_t: np.ndarray, name: str,
+                    points: tuple, matches: PointMatches, sub: TileMatches, tree: cKDTree,
+                    cfg: RunConfig, rng: np.random.Generator, stats: dict,
+                    focus: np.ndarray | None, limit: float) -> tuple[dict, np.ndarray, int]:
+    """Fit the components ``lab_s`` (against ``lab_t``) like a level's patches and as objects.
+
+    Returns the per-voxel result (valid only where a voxel's window fits its motion within
+    ``limit``), the voxels that took an object motion and the number of voxels refused.
+    """
+    fc = cfg.fine
+    args = (src.ds.xyz, src.neighbours)
+    tgt_args = (tree, tgt.ds.xyz, tgt.normals, fc.inlier_factor * src.ds.size)
+    out = estimate_level(src, tgt, lab_s, lab_t, name, matches, sub, tree, cfg, rng, stats,
+                         focus, refine=False)
     # a component may still hold the object and ground its new place hides: its motion
     # goes only to the voxels it fits
     resid = np.full(len(lab_s), np.inf)
@@ -101,15 +127,96 @@ def unexplained_pass(src: Epoch, tgt: Epoch, estimated: np.ndarray, R: np.ndarra
     got = np.flatnonzero(out["valid"])
     unfit = ~fits[got]
     out["valid"][got[unfit]] = False
-    out["refit"] = refit
-    out["component"] = lab_s >= 0
-    stats["unexplained"].update({"source_voxels": int((lab_s >= 0).sum()),
-                                 "target_voxels": int((lab_t >= 0).sum()),
-                                 "point_matches": len(matches),
-                                 "object_voxels": len(taken),
-                                 "refit_voxels": int(refit.sum()),
-                                 "refused_voxels": int(unfit.sum())})
+    return out, taken, int(unfit.sum())
+
+
+#: The partition level along which components that no single motion explains are cut.
+SPLIT_LEVEL = 2
+
+
+def cut_along(labels: np.ndarray, patches: np.ndarray, weights: np.ndarray,
+              min_weight: float) -> np.ndarray:
+    """Consecutive labels of the (component, patch) pieces of the labelled voxels; pieces
+    outside any patch or lighter than ``min_weight`` original points are -1."""
+    out = np.full(len(labels), -1, np.int64)
+    sel = np.flatnonzero((labels >= 0) & (patches >= 0))
+    if len(sel) == 0:
+        return out
+    _, piece = np.unique(labels[sel] * (int(patches.max()) + 1) + patches[sel],
+                         return_inverse=True)
+    size = np.bincount(piece, weights=weights[sel])
+    keep = size >= min_weight
+    new = np.full(len(size), -1, np.int64)
+    new[keep] = np.arange(int(keep.sum()))
+    out[sel] = new[piece]
     return out
+
+
+def split_components(src: Epoch, tgt: Epoch, context: tuple, explained: np.ndarray,
+                     points: tuple, tree: cKDTree, cfg: RunConfig, rng: np.random.Generator,
+                     stats: dict, focus: np.ndarray | None) -> dict | None:
+    """Motions for the component voxels that nothing explains after the unexplained pass
+    and the fill (a boulder joined to the moving ground around it: one component, no
+    single rigid motion): the components are cut along the partition's patches in both
+    epochs and the pieces fitted like the components (:func:`_fit_components`), a piece's
+    motion kept where it is distinct and supported by point matches (:func:`_keep_verified`).
+
+    ``context`` is the unexplained pass's ``out["context"]``, ``explained`` (V,) the voxels
+    that have an estimate. Returns the pieces' per-voxel result (None: no piece).
+    """
+    lab_s, lab_t, matches, sub, limit = context
+    min_w = cfg.partition.min_patch_points
+    pieces = cut_along(np.where(explained, -1, lab_s), src.levels[SPLIT_LEVEL - 1],
+                       src.ds.counts, min_w)
+    if not (pieces >= 0).any():
+        return None
+    # a piece with fewer point matches than a kept motion needs is not fitted at all
+    held = np.bincount(pieces[matches.src][pieces[matches.src] >= 0],
+                       minlength=int(pieces.max()) + 1)
+    pieces = cut_along(np.where((pieces >= 0) & (held[pieces] >= MIN_SUPPORT), pieces, -1),
+                       np.zeros(len(pieces), np.int64), src.ds.counts, min_w)
+    if not (pieces >= 0).any():
+        return None
+    pieces_t = cut_along(lab_t, tgt.levels[SPLIT_LEVEL - 1], tgt.ds.counts, min_w)
+    part, _, _ = _fit_components(src, tgt, pieces, pieces_t, "unexplained_split", points,
+                                 matches, sub, tree, cfg, rng, stats, focus, limit)
+    _keep_verified(src, tgt, part, matches, tree, cfg)
+    stats["unexplained"]["split_voxels"] = int(part["valid"].sum())
+    return part
+
+
+#: Point matches a piece's motion must agree with (as a RANSAC motion of the levels).
+MIN_SUPPORT = 3
+
+
+def _keep_verified(src: Epoch, tgt: Epoch, part: dict, matches: PointMatches, tree: cKDTree,
+                   cfg: RunConfig) -> None:
+    """Drop (in place) the pieces' motions that are not distinct or not supported.
+
+    A piece of smooth ground fits a shifted motion as well as its own, and a many-start
+    registration can land it on other ground of the same shape: the voxels that took a
+    motion keep it only where it is distinct (the levels' test, on those voxels) and agrees
+    with at least :data:`MIN_SUPPORT` of their point matches.
+    """
+    got = np.flatnonzero(part["valid"])
+    if len(got) == 0:
+        return
+    fc, v = cfg.fine, src.ds.size
+    _, first, group = np.unique(np.column_stack([part["t"][got], part["R"][got, 0]]), axis=0,
+                                return_index=True, return_inverse=True)
+    group = group.ravel()                      # one group per distinct motion
+    amb = ambiguity(src.ds.xyz[got], group, src.normals[got], part["R"][got[first]],
+                    part["t"][got[first]], tree, tgt.ds.xyz, tgt.normals,
+                    fc.ambiguity_shift * v, fc.inlier_factor * v, fc.ambiguity_floor * v)
+    slot = np.full(len(part["valid"]), -1)
+    slot[got] = group
+    vs = matches.src[slot[matches.src] >= 0]
+    vt = matches.tgt[slot[matches.src] >= 0]
+    agree = np.linalg.norm(apply(part["R"], part["t"], vs, src.ds.xyz[vs]) - tgt.ds.xyz[vt],
+                           axis=1) <= fc.ransac_threshold_factor * v
+    support = np.bincount(slot[vs], agree, minlength=len(first))
+    part["valid"][got[(amb[group] < fc.min_distinctiveness)
+                      | (support[group] < MIN_SUPPORT)]] = False
 
 
 def _objects(src: Epoch, tgt: Epoch, lab_s: np.ndarray, lab_t: np.ndarray, points: tuple,
