@@ -61,3 +61,15 @@ def group_outer_sums(group: np.ndarray, rows: np.ndarray, n: int) -> np.ndarray:
         for j in range(i, k):
             H[:, i, j] = H[:, j, i] = np.bincount(group, rows[:, i] * rows[:, j], minlength=n)
     return H
+
+
+def heavy_labels(key: np.ndarray, weights: np.ndarray, min_weight: float) -> np.ndarray:
+    """Consecutive labels 0, 1, ... of the distinct values of ``key``; groups whose summed
+    ``weights`` fall below ``min_weight`` get -1."""
+    uniq, inv = np.unique(key, return_inverse=True)
+    inv = inv.ravel()
+    size = np.bincount(inv, weights=weights, minlength=len(uniq))
+    keep = size >= min_weight
+    new = np.full(len(uniq), -1, np.int64)
+    new[keep] = np.arange(int(keep.sum()))
+    return new[inv]

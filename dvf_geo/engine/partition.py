@@ -22,6 +22,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..config import PartitionConfig
+from .groups import heavy_labels
 
 
 def point_features(xyz: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -141,16 +142,6 @@ def _cut(values: np.ndarray, a: np.ndarray, b: np.ndarray, w: np.ndarray,
     return np.asarray(comp, dtype=np.int64)
 
 
-def _relabel_small(labels: np.ndarray, weights: np.ndarray, min_points: int) -> np.ndarray:
-    """Consecutive labels; patches lighter than ``min_points`` become -1."""
-    uniq, inv = np.unique(labels, return_inverse=True)
-    size = np.bincount(inv, weights=weights)
-    keep = size >= min_points
-    new = np.full(len(uniq), -1, dtype=np.int64)
-    new[keep] = np.arange(keep.sum())
-    return new[inv]
-
-
 def partition(xyz: np.ndarray, voxel: float, cfg: PartitionConfig,
               grey: np.ndarray | None = None, weights: np.ndarray | None = None,
               threads: int = 0) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
@@ -207,7 +198,7 @@ def partition(xyz: np.ndarray, voxel: float, cfg: PartitionConfig,
         comp = _cut(vals, va, vb, vw, vweights, reg, min_w, cfg.iterations[level], threads,
                     cfg.split_iterations)
         point_label = comp[current]
-        levels.append(_relabel_small(point_label, weights, cfg.min_patch_points))
+        levels.append(heavy_labels(point_label, weights, cfg.min_patch_points))
         if cfg.nested:
             current = np.unique(point_label, return_inverse=True)[1]
             va, vb, vw, vweights = _contract(a, b, w, current, weights)

@@ -18,6 +18,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .fine import apply
+from .groups import heavy_labels
 
 
 def unexplained_target(src_xyz: np.ndarray, R: np.ndarray, t: np.ndarray,
@@ -74,13 +75,7 @@ def components(mask: np.ndarray, xyz: np.ndarray, neighbours: np.ndarray,
     ok = mask[b] & (np.linalg.norm(xyz[a] - xyz[b], axis=1) <= max_edge)
     graph = coo_matrix((np.ones(int(ok.sum())), (a[ok], b[ok])), shape=(n, n))
     _, comp = connected_components(graph, directed=False)
-    comp = comp[sel]
-    uniq, inv = np.unique(comp, return_inverse=True)
-    size = np.bincount(inv, weights=weights[sel], minlength=len(uniq))
-    keep = size >= min_weight
-    new = np.full(len(uniq), -1, np.int64)
-    new[keep] = np.arange(int(keep.sum()))
-    labels[sel] = new[inv]
+    labels[sel] = heavy_labels(comp[sel], weights[sel], min_weight)
     return labels
 
 

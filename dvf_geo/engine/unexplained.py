@@ -16,6 +16,7 @@ from ..config import RunConfig
 from .coarse3d import PointMatches, feature_matches
 from .epoch import Epoch, TileMatches
 from .fine import ambiguity, apply, rotation_angle
+from .groups import heavy_labels
 from .integrate import fill_motions, motion_key, reference_residual, window_residual
 from .levels import estimate_level
 from .objects import adopt_object_motions, give_object_motions, register_components, within_extent
@@ -140,15 +141,9 @@ def cut_along(labels: np.ndarray, patches: np.ndarray, weights: np.ndarray,
     outside any patch or lighter than ``min_weight`` original points are -1."""
     out = np.full(len(labels), -1, np.int64)
     sel = np.flatnonzero((labels >= 0) & (patches >= 0))
-    if len(sel) == 0:
-        return out
-    _, piece = np.unique(labels[sel] * (int(patches.max()) + 1) + patches[sel],
-                         return_inverse=True)
-    size = np.bincount(piece, weights=weights[sel])
-    keep = size >= min_weight
-    new = np.full(len(size), -1, np.int64)
-    new[keep] = np.arange(int(keep.sum()))
-    out[sel] = new[piece]
+    if len(sel):
+        out[sel] = heavy_labels(labels[sel] * (int(patches.max()) + 1) + patches[sel],
+                                weights[sel], min_weight)
     return out
 
 
@@ -166,17 +161,16 @@ def split_components(src: Epoch, tgt: Epoch, context: tuple, explained: np.ndarr
     """
     lab_s, lab_t, matches, sub, limit = context
     min_w = cfg.partition.min_patch_points
-    pieces = cut_along(np.where(explained, -1, lab_s), src.levels[SPLIT_LEVEL - 1],
-                       src.ds.counts, min_w)
-    if not (pieces >= 0).any():
-        return None
+    cut = cut_along(np.where(explained, -1, lab_s), src.levels[SPLIT_LEVEL - 1],
+                    src.ds.counts, min_w)
     # a piece with fewer point matches than a kept motion needs is not fitted at all
-    held = np.bincount(pieces[matches.src][pieces[matches.src] >= 0],
-                       minlength=int(pieces.max()) + 1)
-    pieces = cut_along(np.where((pieces >= 0) & (held[pieces] >= MIN_SUPPORT), pieces, -1),
-                       np.zeros(len(pieces), np.int64), src.ds.counts, min_w)
-    if not (pieces >= 0).any():
+    keep = np.flatnonzero(cut >= 0)
+    held = np.bincount(cut[matches.src][cut[matches.src] >= 0], minlength=int(cut.max()) + 1)
+    keep = keep[held[cut[keep]] >= MIN_SUPPORT]
+    if len(keep) == 0:
         return None
+    pieces = np.full(len(cut), -1, np.int64)
+    pieces[keep] = heavy_labels(cut[keep], src.ds.counts[keep], min_w)
     pieces_t = cut_along(lab_t, tgt.levels[SPLIT_LEVEL - 1], tgt.ds.counts, min_w)
     part, _, _ = _fit_components(src, tgt, pieces, pieces_t, "unexplained_split", points,
                                  matches, sub, tree, cfg, rng, stats, focus, limit)
