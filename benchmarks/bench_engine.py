@@ -40,7 +40,6 @@ ABLATIONS = {
     "dvf 3d, level 1 only": ("dvf", "levels = [1]\n"),
     "dvf 3d, level 2 only": ("dvf", "levels = [2]\n"),
     "dvf 3d, level 3 only": ("dvf", "levels = [3]\n"),
-    "dvf 3d, nested levels": ("dvf", "[partition]\nnested = true\n"),
     "dvf 3d, point-to-point ICP": ("dvf", '[fine]\nicp = "point_to_point"\n'),
     "dvf 3d, max pooling": ("dvf", '[coarse]\npooling = "max"\n'),
     "dvf 3d, no local motion selection": ("dvf", "[fine]\nlocal_selection = false\n"),

@@ -4,7 +4,7 @@ A TOML file mirrors the sections below; every key is optional::
 
     max_displacement = 5.0
     [partition]
-    nested = true
+    k_graph = 12
     [refinement]
     thresholds = "reference"     # or "paper", or set delta1/delta2
 """
@@ -55,15 +55,14 @@ class PartitionConfig:
 
     k_features: int = 20
     k_graph: int = 10
-    #: Cut-pursuit regularisation of levels 1, 2, 3 (increasing: coarser patches).
-    regularization: tuple[float, float, float] = (1.5, 3.0, 10.0)
+    #: Cut-pursuit regularisation of level 1 (on the points) and of levels 2 and 3 (on the
+    #: previous level's patches, whose graph sums the edge weights between them).
+    regularization: tuple[float, float, float] = (1.5, 20.0, 100.0)
     #: Weight of the (voxel-scaled) coordinates in the features, per level; with the
-    #: regularisation it sets the patch size (about 60, 230 and 1000 voxels).
+    #: regularisation it sets the patch size (about 45, 170 and 600 voxels).
     spatial_weight: tuple[float, float, float] = (0.1, 0.05, 0.03)
     #: Weight of the grey value (when colours exist).
     grey_weight: float = 1.0
-    #: Cut level l on level l-1's components (True) or each level on the points (False).
-    nested: bool = False
     min_patch_points: int = 10
     #: Cut-pursuit iterations per level (level 1 needs the most to converge).
     iterations: tuple[int, int, int] = (15, 10, 10)

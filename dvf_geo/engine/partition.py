@@ -3,8 +3,9 @@
 Point features (pgeof: linearity, planarity, scattering, verticality; grey value when
 colours exist; scaled coordinates) are piecewise-constant approximated on a k-NN graph by
 the l0 cut pursuit of ``pycut-pursuit`` (``cp_d0_dist``); increasing regularisation gives
-coarser patches. Levels are cut independently (the paper) or nested (each level on the
-previous level's patches, as the authors' code does). Patches with fewer than
+coarser patches. Level 1 is cut on the points; levels 2 and 3 are cut on the graph of the
+previous level's patches (as the authors' code does), so the levels are truly hierarchical
+(a patch is a union of finer ones) and the coarse cuts cost little. Patches with fewer than
 ``min_patch_points`` points get the label -1.
 
 Cut pursuit splits its components in parallel when it runs on two or more OpenMP threads and
@@ -187,21 +188,15 @@ def partition(xyz: np.ndarray, voxel: float, cfg: PartitionConfig,
     current = np.arange(n)          # vertex of each point in the graph being cut
     va, vb, vw, vweights = a, b, w, weights
     for level in range(3):
-        sw = cfg.spatial_weight[level]
-        reg = cfg.regularization[level]
-        min_w = cfg.min_patch_points
-        if cfg.nested and level > 0:
-            vals = _component_means(np.hstack([base, sw * pos]), current, weights)
-        else:
-            vals, current = np.hstack([base, sw * pos]), np.arange(n)
-            va, vb, vw, vweights = a, b, w, weights
-        comp = _cut(vals, va, vb, vw, vweights, reg, min_w, cfg.iterations[level], threads,
-                    cfg.split_iterations)
+        vals = np.hstack([base, cfg.spatial_weight[level] * pos])
+        if level > 0:               # the previous level's patches are the vertices
+            vals = _component_means(vals, current, weights)
+        comp = _cut(vals, va, vb, vw, vweights, cfg.regularization[level],
+                    cfg.min_patch_points, cfg.iterations[level], threads, cfg.split_iterations)
         point_label = comp[current]
         levels.append(heavy_labels(point_label, weights, cfg.min_patch_points))
-        if cfg.nested:
-            current = np.unique(point_label, return_inverse=True)[1]
-            va, vb, vw, vweights = _contract(a, b, w, current, weights)
+        current = np.unique(point_label, return_inverse=True)[1]
+        va, vb, vw, vweights = _contract(a, b, w, current, weights)
     return levels, feats[:, 4:7].astype(np.float64), nbr
 
 

@@ -71,12 +71,11 @@ def test_partition_levels_get_coarser_and_drop_small():
         counts = np.bincount(lv[lv >= 0])
         assert counts.min() >= 10
     assert normals.shape == xyz.shape and nbr.shape[0] == len(xyz)
-    nested, _, _ = partition(xyz, 0.25, PartitionConfig(nested=True))
-    # nested levels: every level-2 patch lies inside one level-1 patch's parent chain
-    a, b = nested[0], nested[1]
-    ok = (a >= 0) & (b >= 0)
-    pairs = np.unique(np.column_stack([a[ok], b[ok]]), axis=0)
-    assert len(np.unique(pairs[:, 0])) == len(pairs)
+    # hierarchical levels: every patch lies inside one patch of the next coarser level
+    for a, b in zip(levels[:-1], levels[1:]):
+        ok = (a >= 0) & (b >= 0)
+        pairs = np.unique(np.column_stack([a[ok], b[ok]]), axis=0)
+        assert len(np.unique(pairs[:, 0])) == len(pairs)
 
 
 _PARTITION_SCRIPT = """
@@ -230,10 +229,10 @@ def test_config_defaults_toml_and_errors(tmp_path):
     assert cfg.refinement.deltas() == (0.5, 0.15)
     path = tmp_path / "c.toml"
     path.write_text('max_displacement = 5.0\n[refinement]\nthresholds = "paper"\n'
-                    '[partition]\nnested = true\n')
+                    '[partition]\nk_graph = 12\n')
     cfg = load_config(path)
     assert cfg.max_displacement == 5.0 and cfg.refinement.deltas() == (1.5, 0.1)
-    assert cfg.partition.nested and cfg.margin == 5.0
+    assert cfg.partition.k_graph == 12 and cfg.margin == 5.0
     assert load_config(path, max_displacement=3.0).max_displacement == 3.0
     for text, needle in (("bogus = 1\n", "unknown setting"),
                          ("[fine]\nmin_matches = 'x'\n", "integer"),
