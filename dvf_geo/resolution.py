@@ -67,3 +67,16 @@ def spatial_coverage(xyz: np.ndarray, valid: np.ndarray, size: float,
     """
     keys = voxel_keys(xyz, size, origin)
     return float(len(np.unique(keys[valid])) / max(len(np.unique(keys)), 1))
+
+
+def distinct(keys: np.ndarray) -> np.ndarray:
+    """The distinct values of a 1-D array, sorted: ``np.unique`` by one sort.
+
+    (numpy 2.4's plain ``np.unique`` goes through a hash table that is about 15x slower
+    than sorting on 0.5M int64 voxel keys.)
+    """
+    s = np.sort(np.ravel(keys))
+    if len(s) < 2:
+        return s
+    return s[np.r_[True, s[1:] != s[:-1]]]
+

@@ -18,6 +18,7 @@ import numpy as np
 from ..atomic import atomic_path
 from ..dimensions import dvf_dimensions
 from ..io import PointCloud
+from ..resolution import distinct
 
 #: Number of arrows aimed at when no ``arrow_spacing`` is given.
 DEFAULT_ARROWS = 5000
@@ -74,7 +75,7 @@ def _cells(coords: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray]:
 
 def grid_count(coords: np.ndarray, size: float) -> int:
     """Number of grid cells of ``size`` occupied by (N, k) ``coords``."""
-    return len(np.unique(_cells(coords, size)[0])) if len(coords) else 0
+    return len(distinct(_cells(coords, size)[0])) if len(coords) else 0
 
 
 def grid_pick(coords: np.ndarray, size: float) -> np.ndarray:

@@ -23,7 +23,7 @@ from ..dimensions import (
 )
 from ..io.las import LasStreamWriter
 from ..products.gis import DEFAULT_ARROWS, FieldLayers
-from ..resolution import mean_resolution, voxel_keys
+from ..resolution import distinct, mean_resolution, voxel_keys
 from .tasks import TileTask, empty_result, load_result, read_core
 
 #: Extra dimensions of displacements.laz beyond the contract's, with their types.
@@ -132,15 +132,15 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
             per_level += np.bincount(level, minlength=4)[:4]
             if res is not None and len(cloud):
                 keys = voxel_keys(cloud.xyz, res, origin)
-                keys_all.append(np.unique(keys))
-                keys_valid.append(np.unique(keys[level > 0]))
-                keys_normal.append(np.unique(keys[np.isfinite(unc["DVFNormalDistance"])]))
+                keys_all.append(distinct(keys))
+                keys_valid.append(distinct(keys[level > 0]))
+                keys_normal.append(distinct(keys[np.isfinite(unc["DVFNormalDistance"])]))
             n_normal += int(np.isfinite(unc["DVFNormalDistance"]).sum())
     written = None
     if gpkg:
         progress("merge: GeoPackage", 0.99)
         written = layers.write(out / "displacements.gpkg")
-    union = lambda parts: len(np.unique(np.concatenate(parts))) if parts else 0  # noqa: E731
+    union = lambda parts: len(distinct(np.concatenate(parts))) if parts else 0  # noqa: E731
     return {"source_points": n_points, "estimated_points": int(per_level[1:].sum()),
             "per_level": {str(k): int(per_level[k]) for k in (1, 2, 3)},
             "mean_resolution_m": res,
