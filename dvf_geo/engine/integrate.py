@@ -103,9 +103,9 @@ def local_motion_selection(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarra
     order = np.lexsort((kk, vi))
     vi, cj, kk = vi[order], cj[order], kk[order]
     first = np.r_[True, (vi[1:] != vi[:-1]) | (kk[1:] != kk[:-1])]
-    vi, cj = vi[first], cj[first]
+    vi, cj, kk = vi[first], cj[first], kk[first]
     score = window_residual(xyz, neighbours, vi, R[cj], t[cj], tree, tgt, tgt_normals,
-                            inlier_distance, w)
+                            inlier_distance, w, motion=kk)
     # the reference residual: voxels that test only their own motion
     own = cj == vi
     ref = reference if reference is not None else \
@@ -158,13 +158,16 @@ def select_locally(xyz: np.ndarray, neighbours: np.ndarray, chosen: np.ndarray, 
 def window_residual(xyz: np.ndarray, neighbours: np.ndarray, centre: np.ndarray,
                     R: np.ndarray, t: np.ndarray, tree, tgt: np.ndarray,
                     tgt_normals: np.ndarray, inlier_distance: float,
-                    window: int = 8, trim: int = 0) -> np.ndarray:
+                    window: int = 8, trim: int = 0,
+                    motion: np.ndarray | None = None) -> np.ndarray:
     """Mean distance to the target's tangent planes of a voxel and its nearest voxels.
 
     Each ``centre`` voxel's window (itself and its ``window`` nearest voxels) is moved by
     the motion (``R``, ``t``) of that row; a point farther than ``inlier_distance`` from
     every target voxel counts as that distance. ``trim``: the window's that many worst
-    points are left out of the mean.
+    points are left out of the mean. ``motion``: an id of each row's motion (rows with one
+    id have one motion); each voxel is then moved and searched once per motion, however
+    many windows of that motion hold it (neighbouring voxels testing the same motions).
 
     Returns
     -------
@@ -173,17 +176,26 @@ def window_residual(xyz: np.ndarray, neighbours: np.ndarray, centre: np.ndarray,
     """
     w = min(window, neighbours.shape[1])
     win = np.column_stack([centre, neighbours[centre, :w]])               # (P, w+1)
-    moved = (xyz[win] @ np.transpose(R, (0, 2, 1)) + t[:, None, :]).reshape(-1, 3)
+    if motion is None:
+        rows, pts, back = np.repeat(np.arange(len(centre)), w + 1), win.ravel(), None
+    else:                            # one (motion, voxel) pair once
+        ids = (motion.astype(np.int64)[:, None] * len(xyz) + win).ravel()
+        order = np.argsort(ids)
+        first = np.r_[True, ids[order][1:] != ids[order][:-1]]
+        back = np.empty(len(ids), np.int64)
+        back[order] = np.cumsum(first) - 1
+        rows, pts = order[first] // (w + 1), win.ravel()[order[first]]
+    moved = np.einsum("nij,nj->ni", R[rows], xyz[pts]) + t[rows]
+    # a bounded search is faster; what lies beyond the bound counts as the bound anyway
+    bound = float(np.max(inlier_distance, initial=0.0))
+    d, j = tree.query(moved, k=1, distance_upper_bound=bound * (1 + 1e-9), workers=-1)
+    j = np.where(np.isfinite(d), j, 0)
+    res = np.abs(np.einsum("ij,ij->i", moved - tgt[j], tgt_normals[j]))
+    if back is not None:
+        d, res = d[back], res[back]
     reach = np.repeat(np.broadcast_to(np.asarray(inlier_distance, np.float64),
                                       (len(centre),)), w + 1)
-    # a bounded search is faster; what lies beyond the bound counts as the bound anyway
-    d, j = tree.query(moved, k=1, distance_upper_bound=float(reach.max(initial=0.0))
-                      * (1 + 1e-9), workers=-1)
-    hit = d <= reach
-    j = np.where(hit, j, 0)
-    res = np.abs(np.einsum("ij,ij->i", moved - tgt[j], tgt_normals[j]))
-    res = np.where(hit, res, reach)
-    res = res.reshape(len(centre), w + 1)
+    res = np.where(d <= reach, res, reach).reshape(len(centre), w + 1)
     if trim > 0:
         res = np.sort(res, axis=1)[:, :max(w + 1 - trim, 1)]
     return res.mean(axis=1)
