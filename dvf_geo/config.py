@@ -180,15 +180,12 @@ class FineConfig:
     refit_rotation_deg: float = 6.0
     #: ... and register each such component as a rigid object onto nearby target
     #: components from a grid of start rotations (steps of ``object_rotation_step_deg``
-    #: up to ``object_max_rotation_deg``; 0 switches it off), matching by position and,
-    #: if ``object_grey_weight`` > 0 and both epochs have colours, by position and grey
-    #: too (metres per grey standard deviation; off by default: a turned boulder is lit
-    #: differently; see :mod:`dvf_geo.engine.objects`).
+    #: up to ``object_max_rotation_deg``; 0 switches it off), matching by position (a
+    #: turned boulder is lit differently; see :mod:`dvf_geo.engine.objects`).
     #: Source components spread wider than ``object_max_radius`` (RMS distance of their
     #: points to their centre, m) are not objects and are left out.
     object_max_rotation_deg: float = 35.0
     object_rotation_step_deg: float = 15.0
-    object_grey_weight: float = 0.0
     object_max_radius: float = 4.0
     #: An object voxel's window residual (see ``max_rmse_ratio``) leaves out its
     #: ``object_window_trim`` worst points: where an object turned, some of its points
@@ -367,7 +364,6 @@ def validate(cfg: RunConfig) -> None:
         (cfg.partition.split_iterations >= 1, "partition.split_iterations must be >= 1"),
         (cfg.fine.object_max_rotation_deg >= 0, "fine.object_max_rotation_deg must be >= 0"),
         (cfg.fine.object_rotation_step_deg > 0, "fine.object_rotation_step_deg must be > 0"),
-        (cfg.fine.object_grey_weight >= 0, "fine.object_grey_weight must be >= 0"),
         (cfg.fine.object_max_radius > 0, "fine.object_max_radius must be > 0"),
         (0 <= cfg.fine.object_window_trim <= 8, "fine.object_window_trim must be in 0..8"),
         (cfg.fine.refit_ratio >= 0, "fine.refit_ratio must be >= 0"),

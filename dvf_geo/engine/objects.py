@@ -5,10 +5,9 @@ holds a few hundred points: point descriptors on it are too few and too alike fo
 to find its turn, and ICP from a wrong start slides over its rounded surface. A source
 component (see :mod:`dvf_geo.engine.residual`) is therefore registered onto each nearby target
 component of similar size from a grid of start rotations (``rotation_grid``), each start
-refined by point-to-point ICP at full resolution. Optionally (``grey_weight`` > 0, metres
-per standard deviation of grey), half of the starts match points by position and grey
-instead; a turned boulder is lit differently, though, and its grey agrees less. A start
-scores by how closely its points meet the target's tangent planes, against the target
+refined by point-to-point ICP at full resolution. Points match by position only: a turned
+boulder is lit differently, and the grey of its true matches agrees less than that of a
+wrong motion that turns it less. A start scores by how closely its points meet the target's tangent planes, against the target
 components and the target points around them (a boulder's foot meets the ground there);
 the best few of each component are refined further with tighter correspondences, ending
 with point-to-plane steps (point-to-point ICP between two samplings of a surface stays off
@@ -52,15 +51,6 @@ def rotation_grid(step_deg: float, max_deg: float) -> np.ndarray:
     return Rotation.from_rotvec(np.deg2rad(vec)).as_matrix()
 
 
-def standard_grey(grey: np.ndarray | None, n: int) -> np.ndarray:
-    """Grey values of an epoch as deviations from its median in robust standard deviations."""
-    if grey is None:
-        return np.zeros(n)
-    g = np.asarray(grey, np.float64)
-    mad = np.median(np.abs(g - np.median(g))) * 1.4826
-    return (g - np.median(g)) / max(mad, 1e-6)
-
-
 def _centres(lab: np.ndarray, xyz: np.ndarray, n: int):
     """Per component: centre, number of points and RMS distance of its points to the centre."""
     inside = np.flatnonzero(lab >= 0)
@@ -95,26 +85,16 @@ def component_pairs(cs: np.ndarray, ws: np.ndarray, ct: np.ndarray, wt: np.ndarr
 
 
 class _Target:
-    """Target points of the components, searchable by position and by position and grey,
-    with their normals."""
+    """Target points of the components, searchable by position, with their normals."""
 
-    def __init__(self, xyz: np.ndarray, grey: np.ndarray, weight: float) -> None:
-        self.xyz, self.weight = xyz, weight
+    def __init__(self, xyz: np.ndarray) -> None:
+        self.xyz = xyz
         self.tree3 = cKDTree(xyz)
-        self.tree4 = cKDTree(np.column_stack([xyz, weight * grey])) if weight > 0 else None
         self.normals = local_planes(xyz, 12, tree=self.tree3)[1]
 
-    def query(self, x: np.ndarray, g: np.ndarray, grey: np.ndarray, bound: float):
-        """Nearest target point of each row (``grey``: rows matched by position and grey)."""
-        d = np.full(len(x), np.inf)
-        j = np.zeros(len(x), np.int64)
-        plain = ~grey if self.tree4 is not None else np.ones(len(x), bool)
-        if plain.any():
-            d[plain], j[plain] = self.tree3.query(x[plain], distance_upper_bound=bound,
-                                                  workers=-1)
-        if (~plain).any():
-            x4 = np.column_stack([x[~plain], self.weight * g[~plain]])
-            d[~plain], j[~plain] = self.tree4.query(x4, distance_upper_bound=bound, workers=-1)
+    def query(self, x: np.ndarray, bound: float):
+        """Nearest target point of each row within ``bound``."""
+        d, j = self.tree3.query(x, distance_upper_bound=bound, workers=-1)
         return d, np.minimum(j, len(self.xyz) - 1)
 
     def score(self, x: np.ndarray, row: np.ndarray, n: int,
@@ -182,14 +162,14 @@ def vote_translations(ps: np.ndarray, pt: np.ndarray, rotations: np.ndarray,
     return t, votes
 
 
-def _icp(p: np.ndarray, g: np.ndarray, row: np.ndarray, grey_row: np.ndarray, R: np.ndarray,
-         t: np.ndarray, target: _Target, distances: list[float], plane: int = 0):
+def _icp(p: np.ndarray, row: np.ndarray, R: np.ndarray, t: np.ndarray, target: _Target,
+         distances: list[float], plane: int = 0):
     """ICP of many rows at once (``row`` maps points to rows), one iteration per
     correspondence distance: point-to-point, the last ``plane`` ones point-to-plane."""
     n = len(R)
     for it, dist in enumerate(distances):
         x = np.einsum("nij,nj->ni", R[row], p) + t[row]
-        d, j = target.query(x, g, grey_row[row], dist)
+        d, j = target.query(x, dist)
         w = np.isfinite(d).astype(np.float64)
         if it >= len(distances) - plane:
             dR, dt, ok = plane_step(x, target.xyz[j], target.normals[j], row, n, w)
@@ -212,10 +192,9 @@ def _rows(lab: np.ndarray, starts: np.ndarray, cap: int, rng: np.random.Generato
     return pick[pos], row
 
 
-def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndarray,
-                     tgt_xyz: np.ndarray, tgt_grey: np.ndarray, tgt_lab: np.ndarray,
-                     resolution: float, max_displacement: float, rotations: np.ndarray,
-                     grey_weight: float, rng: np.random.Generator, matches=None,
+def register_objects(src_xyz: np.ndarray, src_lab: np.ndarray, tgt_xyz: np.ndarray,
+                     tgt_lab: np.ndarray, resolution: float, max_displacement: float,
+                     rotations: np.ndarray, rng: np.random.Generator, matches=None,
                      max_radius: float = 4.0, per_source: int = 3,
                      size_ratio: float = 3.0, coarse_points: int = 64,
                      fine_points: int = 512, keep: int = 16,
@@ -225,10 +204,9 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
 
     Parameters
     ----------
-    src_xyz, src_grey, src_lab
-        Source points (local frame), their standardised grey (:func:`standard_grey`) and
-        component label (-1: none).
-    tgt_xyz, tgt_grey, tgt_lab
+    src_xyz, src_lab
+        Source points (local frame) and their component label (-1: none).
+    tgt_xyz, tgt_lab
         The same for the target.
     resolution
         Mean scan resolution (m): ICP distances and the score's scale derive from it.
@@ -236,8 +214,6 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
         Largest motion of a component centre (m).
     rotations
         (H, 3, 3) start rotations (:func:`rotation_grid`).
-    grey_weight
-        Metres per grey standard deviation when matching by position and grey (0: never).
     max_radius
         Source components whose points lie farther than this from their centre (RMS, m)
         are not objects and are left out.
@@ -261,10 +237,6 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
         The second ICP matches within 1.5 resolutions for 2 iterations, then within
         ``fine_distance`` resolutions: points of a face that turned out of sight then find
         no false partner, and the true motion stays where it is.
-
-    Starts score by position only, grey or not: a boulder that turns is lit differently,
-    and the grey of its true matches agrees less than that of a wrong motion that turns it
-    less.
     """
     ns = int(src_lab.max()) + 1 if len(src_lab) else 0
     nt = int(tgt_lab.max()) + 1 if len(tgt_lab) else 0
@@ -278,28 +250,23 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
     if len(ps) == 0:
         return out
     inside = tgt_lab >= 0
-    target = _Target(tgt_xyz[inside], tgt_grey[inside], grey_weight)
+    target = _Target(tgt_xyz[inside])
     # starts score against the target components and the target points around them: the
     # ground at the foot of a moved boulder is explained, and without it the points of
     # the boulder's foot score only where a motion lifts them onto its flanks
-    judge = target                       # the same points, by position: no second tree
-    if score_ring > 0 or grey_weight > 0:
-        near = inside
-        if score_ring > 0:
-            near = np.isfinite(target.tree3.query(tgt_xyz, distance_upper_bound=score_ring
-                                                  * resolution, workers=-1)[0])
-        judge = _Target(tgt_xyz[near], tgt_grey[near], 0.0)
-    # every pair starts from every rotation about the source centre onto the target centre,
-    # matching by position, and (with grey) again matching by position and grey
-    fam = 2 if target.tree4 is not None else 1
+    judge = target                       # the same points: no second tree
+    if score_ring > 0:
+        near = np.isfinite(target.tree3.query(tgt_xyz, distance_upper_bound=score_ring
+                                              * resolution, workers=-1)[0])
+        judge = _Target(tgt_xyz[near])
+    # every pair starts from every rotation about the source centre onto the target centre
     H = len(rotations)
-    pair = np.tile(np.repeat(np.arange(len(ps)), H), fam)
-    R = np.tile(rotations, (len(ps) * fam, 1, 1))
-    grey_row = np.repeat(np.arange(fam) == 1, len(ps) * H)
+    pair = np.repeat(np.arange(len(ps)), H)
+    R = np.tile(rotations, (len(ps), 1, 1))
     t = ct[pt[pair]] - np.einsum("nij,nj->ni", R, cs[ps[pair]])
     if matches is not None:
         tv, votes = vote_translations(ps, pt, rotations, *matches, 2 * resolution, 32, rng)
-        h = np.tile(np.arange(H), len(ps) * fam)
+        h = np.tile(np.arange(H), len(ps))
         voted = votes[pair, h] >= 3
         t[voted] = tv[pair[voted], h[voted]]
     sigma = resolution
@@ -307,14 +274,14 @@ def register_objects(src_xyz: np.ndarray, src_grey: np.ndarray, src_lab: np.ndar
               (fine_points, [1.5 * sigma] * 2 + [fine_distance * sigma] * 6, plane_iterations))
     for k, (cap, distances, plane) in enumerate(stages):
         idx, row = _rows(src_lab, ps[pair], cap, rng)
-        p, g = src_xyz[idx], src_grey[idx]
-        R, t = _icp(p, g, row, grey_row, R, t, target, distances, plane)
+        p = src_xyz[idx]
+        R, t = _icp(p, row, R, t, target, distances, plane)
         x = np.einsum("nij,nj->ni", R[row], p) + t[row]
         score, share, rms = judge.score(x, row, len(R), sigma)
         if k == len(stages) - 1:
             break
         best = rank_in_group(ps[pair], -score) < keep
-        pair, R, t, grey_row = pair[best], R[best], t[best], grey_row[best]
+        pair, R, t = pair[best], R[best], t[best]
     top = argmin_by(ps[pair], -score, ns)
     has = top >= 0
     best = top[has]
@@ -328,17 +295,15 @@ def register_components(points: tuple, labels: tuple, matches: tuple, resolution
                         max_displacement: float, fc, rng: np.random.Generator) -> ObjectMotions:
     """:func:`register_objects` with the options of a :class:`dvf_geo.config.FineConfig`.
 
-    ``points`` holds (source xyz, source grey or None, target xyz, target grey or None),
-    ``labels`` the component label of every source and target point.
+    ``points`` holds (source xyz, target xyz), ``labels`` the component label of every
+    source and target point.
     """
-    s_xyz, s_grey, t_xyz, t_grey = points
-    use_grey = s_grey is not None and t_grey is not None and fc.object_grey_weight > 0
+    s_xyz, t_xyz = points
     return register_objects(
-        s_xyz, standard_grey(s_grey if use_grey else None, len(s_xyz)), labels[0], t_xyz,
-        standard_grey(t_grey if use_grey else None, len(t_xyz)), labels[1], resolution,
-        max_displacement, rotation_grid(fc.object_rotation_step_deg, fc.object_max_rotation_deg),
-        fc.object_grey_weight if use_grey else 0.0, rng, matches, fc.object_max_radius,
-        score_ring=fc.object_score_ring, fine_distance=fc.object_icp_distance)
+        s_xyz, labels[0], t_xyz, labels[1], resolution, max_displacement,
+        rotation_grid(fc.object_rotation_step_deg, fc.object_max_rotation_deg), rng, matches,
+        fc.object_max_radius, score_ring=fc.object_score_ring,
+        fine_distance=fc.object_icp_distance)
 
 
 def adopt_object_motions(obj: ObjectMotions, lab: np.ndarray, out: dict, resid: np.ndarray,

@@ -136,7 +136,7 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
     if cfg.fine.unexplained_patches and len(src.kp) and len(tgt.kp):
         with timer.stage("unexplained"):
             r = unexplained_pass(src, tgt, chosen_v > 0, vox["R"], vox["t"], pm, tree, cfg,
-                                 rng, stats, focus, (s_local, src_grey, t_local, tgt_grey))
+                                 rng, stats, focus, (s_local, t_local))
             _adopt(chosen_v, vox, r, ((chosen_v == 0) | r["refit"]) & r["valid"])
             eligible = r["component"]
     if eligible is not None and cfg.fine.fill_radius > 0:
@@ -146,7 +146,7 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
     if eligible is not None:
         with timer.stage("unexplained"):
             part = split_components(src, tgt, r["context"], chosen_v > 0,
-                                    (s_local, src_grey, t_local, tgt_grey), tree, cfg, rng,
+                                    (s_local, t_local), tree, cfg, rng,
                                     stats, focus)
             if part is not None:
                 _adopt(chosen_v, vox, part, (chosen_v == 0) & part["valid"])

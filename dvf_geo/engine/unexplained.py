@@ -36,7 +36,7 @@ def unexplained_pass(src: Epoch, tgt: Epoch, estimated: np.ndarray, R: np.ndarra
     :mod:`dvf_geo.engine.residual`), and registered as rigid objects from many start rotations
     (:mod:`dvf_geo.engine.objects`); a voxel takes whichever of the two motions fits it better,
     and one that fits neither takes its object's within the extent that verifies it.
-    ``points`` holds both epochs' original points and grey values (local frame).
+    ``points`` holds both epochs' original points (local frame).
     """
     v, fc = src.ds.size, cfg.fine
     edge, inl = fc.residual_edge_factor * v, fc.inlier_factor * v

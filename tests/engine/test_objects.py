@@ -13,21 +13,18 @@ from dvf_geo.engine.objects import (
     component_pairs,
     register_objects,
     rotation_grid,
-    standard_grey,
     vote_translations,
     within_extent,
 )
 from dvf_geo.engine.partition import local_planes
 
 
-def _rock(rng: np.random.Generator, n: int = 600) -> tuple[np.ndarray, np.ndarray]:
-    """Points on a bumpy, flattened ball of radius ~2 m, and a grey texture on it."""
+def _rock(rng: np.random.Generator, n: int = 600) -> np.ndarray:
+    """Points on a bumpy, flattened ball of radius ~2 m."""
     v = rng.standard_normal((n, 3))
     v /= np.linalg.norm(v, axis=1, keepdims=True)
     bump = 0.15 * np.sin(3 * v[:, 0] + 1.0) * np.cos(2 * v[:, 1]) + 0.1 * np.sin(4 * v[:, 2])
-    xyz = v * (2.0 * (1 + bump))[:, None] * [1.0, 0.9, 0.7]
-    grey = 0.5 + 0.2 * np.sin(5 * v[:, 0]) * np.sin(4 * v[:, 1] + 2 * v[:, 2])
-    return xyz, grey
+    return v * (2.0 * (1 + bump))[:, None] * [1.0, 0.9, 0.7]
 
 
 def test_rotation_grid_holds_identity_and_stays_within_the_largest_turn():
@@ -37,14 +34,6 @@ def test_rotation_grid_holds_identity_and_stays_within_the_largest_turn():
     assert np.isclose(angles, 0).sum() == 1
     assert len(R) == 179
     assert len(rotation_grid(10.0, 0.0)) == 1
-
-
-def test_standard_grey_is_robust_and_handles_missing_grey():
-    g = np.r_[np.linspace(0.4, 0.6, 99), 50.0]            # one wild value
-    z = standard_grey(g, len(g))
-    assert abs(np.median(z)) < 1e-9 and np.abs(z[:99]).max() < 2.0
-    np.testing.assert_allclose(standard_grey(2 * g + 1, len(g)), z)   # gain and offset
-    assert not standard_grey(None, 5).any()
 
 
 def test_component_pairs_respect_distance_and_size():
@@ -69,23 +58,19 @@ def test_vote_translations_find_the_translation_of_the_right_turn():
     np.testing.assert_allclose(t[0, true_h], [2.0, -1.0, 0.5], atol=1e-9)
 
 
-@pytest.mark.parametrize("use_grey", [False, True])
-def test_register_objects_recovers_a_turned_rock_beside_ground(use_grey):
+def test_register_objects_recovers_a_turned_rock_beside_ground():
     """A rock turned by 22 degrees and moved 2.5 m, its source component holding ground."""
     rng = np.random.default_rng(3)
-    rock, grey = _rock(rng)
+    rock = _rock(rng)
     ground = np.column_stack([rng.uniform(-3, 3, (250, 2)), np.full(250, -1.3)])
     R0 = Rotation.from_rotvec(np.deg2rad([12.0, -15.0, 10.0])).as_matrix()
     t0 = np.array([2.5, -0.8, -0.4])
-    rock2, grey2 = _rock(np.random.default_rng(4))          # other points of the same rock
+    rock2 = _rock(np.random.default_rng(4))          # other points of the same rock
     src = np.vstack([rock, ground])
     tgt = rock2 @ R0.T + t0
-    s_grey = np.r_[grey, np.full(250, 0.3)]
     lab_s = np.zeros(len(src), np.int64)
     lab_t = np.zeros(len(tgt), np.int64)
-    out = register_objects(src, standard_grey(s_grey, len(src)), lab_s, tgt,
-                           standard_grey(grey2, len(tgt)), lab_t, 0.15, 10.0,
-                           rotation_grid(10.0, 35.0), 0.3 if use_grey else 0.0,
+    out = register_objects(src, lab_s, tgt, lab_t, 0.15, 10.0, rotation_grid(10.0, 35.0),
                            np.random.default_rng(0))
     assert out.found[0]
     moved = rock @ out.R[0].T + out.t[0]
@@ -99,8 +84,8 @@ def test_register_objects_recovers_a_partly_buried_rock_beside_explained_ground(
     """A rock buried to 0.3 of its height tilts by 24 degrees and moves 3 m: faces go under
     the ground and others come out; the target ground around it is in no component."""
     rng = np.random.default_rng(0)
-    rock, _ = _rock(rng, 1500)
-    rock2, _ = _rock(np.random.default_rng(100), 1500)
+    rock = _rock(rng, 1500)
+    rock2 = _rock(np.random.default_rng(100), 1500)
     R0 = Rotation.from_rotvec(np.deg2rad([24.0, 0.0, 5.0])).as_matrix()
     t0 = np.array([0.0, -3.0, 0.0])
     src = rock[rock[:, 2] > -0.63] + [0, 0, 0.63]
@@ -109,10 +94,9 @@ def test_register_objects_recovers_a_partly_buried_rock_beside_explained_ground(
     ground = np.column_stack([rng.uniform(-5, 5, (2000, 2)) + [0, -1.5], np.zeros(2000)])
     ground = ground[np.linalg.norm(ground[:, :2] - t0[:2], axis=1) > 1.6]
     lab_t = np.r_[np.zeros(len(tgt), np.int64), np.full(len(ground), -1)]
-    out = register_objects(src, np.zeros(len(src)), np.zeros(len(src), np.int64),
-                           np.vstack([tgt, ground]), np.zeros(len(lab_t)), lab_t, 0.15, 10.0,
-                           rotation_grid(15.0, 35.0), 0.0, np.random.default_rng(0),
-                           score_ring=ring)
+    out = register_objects(src, np.zeros(len(src), np.int64), np.vstack([tgt, ground]),
+                           lab_t, 0.15, 10.0, rotation_grid(15.0, 35.0),
+                           np.random.default_rng(0), score_ring=ring)
     truth = (src - [0, 0, 0.63]) @ R0.T + [0, 0, 0.63] + t0
     moved = src @ out.R[0].T + out.t[0]
     assert np.median(np.linalg.norm(moved - truth, axis=1)) < 0.03
@@ -121,8 +105,8 @@ def test_register_objects_recovers_a_partly_buried_rock_beside_explained_ground(
 def test_tight_final_correspondences_keep_a_partly_seen_rock_where_wide_ones_pull_it():
     """Each epoch sees other faces of the rock: with 1.5-resolution correspondences the
     faces seen only once find false partners and pull the motion off."""
-    rock, _ = _rock(np.random.default_rng(0), 400)
-    rock2, _ = _rock(np.random.default_rng(50), 400)
+    rock = _rock(np.random.default_rng(0), 400)
+    rock2 = _rock(np.random.default_rng(50), 400)
     R0 = Rotation.from_rotvec(np.deg2rad([25.0, 0.0, 5.0])).as_matrix()
     t0 = np.array([0.0, -3.0, 0.0])
     src = rock[rock[:, 0] > -0.8]
@@ -130,9 +114,9 @@ def test_tight_final_correspondences_keep_a_partly_seen_rock_where_wide_ones_pul
     tgt = tgt[(tgt - t0)[:, 0] > -0.2]
     err = {}
     for fd in (1.5, 0.75):
-        out = register_objects(src, np.zeros(len(src)), np.zeros(len(src), np.int64), tgt,
-                               np.zeros(len(tgt)), np.zeros(len(tgt), np.int64), 0.3, 10.0,
-                               R0[None], 0.0, np.random.default_rng(0), fine_distance=fd)
+        out = register_objects(src, np.zeros(len(src), np.int64), tgt,
+                               np.zeros(len(tgt), np.int64), 0.3, 10.0, R0[None],
+                               np.random.default_rng(0), fine_distance=fd)
         moved = src @ out.R[0].T + out.t[0]
         err[fd] = np.median(np.linalg.norm(moved - (src @ R0.T + t0), axis=1))
     assert err[0.75] < 0.02 < 0.04 < err[1.5]
@@ -140,16 +124,16 @@ def test_tight_final_correspondences_keep_a_partly_seen_rock_where_wide_ones_pul
 
 def test_point_to_plane_steps_end_within_millimetres_where_point_to_point_stays_off():
     """Two different samplings of one rock: point pairs are never the same surface point."""
-    rock, _ = _rock(np.random.default_rng(5), 2000)
-    rock2, _ = _rock(np.random.default_rng(6), 2000)
+    rock = _rock(np.random.default_rng(5), 2000)
+    rock2 = _rock(np.random.default_rng(6), 2000)
     R0 = Rotation.from_rotvec(np.deg2rad([12.0, -15.0, 10.0])).as_matrix()
     t0 = np.array([2.5, -0.8, -0.4])
     lab = np.zeros(2000, np.int64)
     err = {}
     for plane in (0, 4):
-        out = register_objects(rock, np.zeros(2000), lab, rock2 @ R0.T + t0, np.zeros(2000),
-                               lab, 0.15, 10.0, rotation_grid(10.0, 35.0), 0.0,
-                               np.random.default_rng(0), plane_iterations=plane)
+        out = register_objects(rock, lab, rock2 @ R0.T + t0, lab, 0.15, 10.0,
+                               rotation_grid(10.0, 35.0), np.random.default_rng(0),
+                               plane_iterations=plane)
         moved = rock @ out.R[0].T + out.t[0]
         err[plane] = np.median(np.linalg.norm(moved - (rock @ R0.T + t0), axis=1))
     assert err[4] < 0.01 < 0.02 < err[0]
@@ -219,15 +203,13 @@ def test_within_extent_gives_voxels_that_fit_no_motion_their_objects_extent():
 
 def test_register_objects_without_target_components_finds_nothing():
     rng = np.random.default_rng(0)
-    rock, grey = _rock(rng, 100)
-    out = register_objects(rock, grey, np.zeros(100, np.int64), rock, grey,
-                           np.full(100, -1, np.int64), 0.15, 10.0, rotation_grid(10.0, 20.0),
-                           0.0, rng)
+    rock = _rock(rng, 100)
+    out = register_objects(rock, np.zeros(100, np.int64), rock, np.full(100, -1, np.int64),
+                           0.15, 10.0, rotation_grid(10.0, 20.0), rng)
     assert not out.found.any() and out.R.shape == (1, 3, 3)
 
 
 @pytest.mark.parametrize("option", [{"object_rotation_step_deg": 0.0},
-                                    {"object_grey_weight": -1.0},
                                     {"object_score_ring": -1.0},
                                     {"object_icp_distance": 0.0},
                                     {"refit_rotation_deg": -1.0},

@@ -134,7 +134,7 @@ def test_split_components_gives_a_boulder_and_its_ground_their_own_motions():
     stats = {"unexplained": {}}
     on_rock = np.linalg.norm(s.ds.xyz - centre, axis=1) < 1.5
     on_rock &= s.ds.xyz[:, 2] > 0.35
-    points = (src + 1, None, tgt + 1, None)
+    points = (src + 1, tgt + 1)
     part = split_components(s, t, (lab_s, lab_t, m, TileMatches(s, t, m, None), 0.05),
                             np.zeros(len(s.ds), bool), points, tree, cfg,
                             np.random.default_rng(0), stats, None)
