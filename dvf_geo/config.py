@@ -45,8 +45,6 @@ class SamplingConfig:
 
     #: Voxel edge as a multiple of the tile's mean scan resolution.
     voxel_factor: float = 1.5
-    #: Points sampled to estimate the mean scan resolution of a tile.
-    resolution_sample: int = 100_000
 
 
 @dataclass
@@ -66,8 +64,6 @@ class PartitionConfig:
     min_patch_points: int = 10
     #: Cut-pursuit iterations per level (level 1 needs the most to converge).
     iterations: tuple[int, int, int] = (15, 10, 10)
-    #: Partition-and-update iterations of each cut-pursuit split step (``split_iter_num``).
-    split_iterations: int = 2
 
 
 @dataclass
@@ -113,8 +109,6 @@ class RefinementConfig:
     thresholds: str = "reference"
     delta1: float | None = None
     delta2: float | None = None
-    #: Above this many point matches, MADD is computed on this many sampled pairs.
-    max_pairs: int = 4096
 
     def deltas(self) -> tuple[float, float]:
         """The (delta1, delta2) in force."""
@@ -361,7 +355,6 @@ def validate(cfg: RunConfig) -> None:
         (0 < cfg.fine.min_inlier_fraction <= 1, "fine.min_inlier_fraction must be in (0, 1]"),
         (cfg.fine.icp in ("point_to_point", "point_to_plane"),
          "fine.icp must be point_to_point or point_to_plane"),
-        (cfg.partition.split_iterations >= 1, "partition.split_iterations must be >= 1"),
         (cfg.fine.object_max_rotation_deg >= 0, "fine.object_max_rotation_deg must be >= 0"),
         (cfg.fine.object_rotation_step_deg > 0, "fine.object_rotation_step_deg must be > 0"),
         (cfg.fine.object_max_radius > 0, "fine.object_max_radius must be > 0"),

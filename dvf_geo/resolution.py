@@ -5,6 +5,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+#: Points sampled to estimate a tile's mean scan resolution.
+RESOLUTION_SAMPLE = 100_000
+
 
 def mean_resolution(xyz: np.ndarray, sample: int | None = None, seed: int = 0) -> float:
     """Mean distance from a point to its nearest neighbour.

@@ -117,7 +117,7 @@ def estimate_level(src: Epoch, tgt: Epoch, lab_s: np.ndarray, lab_t: np.ndarray,
     keep = enough
     if refine and cfg.refinement.enabled and len(g):
         d1, d2 = cfg.refinement.deltas()
-        m_val, ratio = madd(p, q, g, nc, d1, cfg.refinement.max_pairs, cfg.seed)
+        m_val, ratio = madd(p, q, g, nc, d1, seed=cfg.seed)
         keep = enough & madd_accept(m_val, ratio, d1, d2)
     if "matches" in fc.hypotheses and keep.any():
         sel = keep[g]

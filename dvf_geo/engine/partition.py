@@ -102,6 +102,8 @@ def _graph(neighbours: np.ndarray, distances: np.ndarray, k_graph: int, n: int):
 
 #: Cut pursuit's fewest OpenMP threads (see the module notes).
 _MIN_THREADS = 2
+#: Partition-and-update iterations of each cut-pursuit split step (``split_iter_num``).
+_SPLIT_ITERATIONS = 2
 
 
 @contextmanager
@@ -123,7 +125,7 @@ def _openmp_threads_at_least(n: int):
 
 def _cut(values: np.ndarray, a: np.ndarray, b: np.ndarray, w: np.ndarray,
          vertex_weights: np.ndarray, reg: float, min_weight: float, iterations: int,
-         threads: int, split_iterations: int) -> np.ndarray:
+         threads: int) -> np.ndarray:
     """Cut pursuit on a graph; returns the component of each vertex."""
     from pycut_pursuit.cp_d0_dist import cp_d0_dist
 
@@ -138,7 +140,7 @@ def _cut(values: np.ndarray, a: np.ndarray, b: np.ndarray, w: np.ndarray,
             edge_weights=(w * reg).astype(np.float32),
             vert_weights=vertex_weights.astype(np.float32),
             min_comp_weight=float(min_weight), cp_it_max=iterations,
-            split_iter_num=split_iterations, verbose=False,
+            split_iter_num=_SPLIT_ITERATIONS, verbose=False,
             max_num_threads=threads if threads != 1 else _MIN_THREADS, balance_parallel_split=True)
     return np.asarray(comp, dtype=np.int64)
 
@@ -192,7 +194,7 @@ def partition(xyz: np.ndarray, voxel: float, cfg: PartitionConfig,
         if level > 0:               # the previous level's patches are the vertices
             vals = _component_means(vals, current, weights)
         comp = _cut(vals, va, vb, vw, vweights, cfg.regularization[level],
-                    cfg.min_patch_points, cfg.iterations[level], threads, cfg.split_iterations)
+                    cfg.min_patch_points, cfg.iterations[level], threads)
         point_label = comp[current]
         levels.append(heavy_labels(point_label, weights, cfg.min_patch_points))
         current = np.unique(point_label, return_inverse=True)[1]

@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 from ..config import RunConfig
 from ..dimensions import DETERMINED_LIMIT, FREE_VARIANCE, packed_covariance
 from ..progress import silent
-from ..resolution import mean_resolution
+from ..resolution import RESOLUTION_SAMPLE, mean_resolution
 from ..timing import Timer
 from .coarse2d import Imagery, tile_image_matches
 from .coarse3d import PointMatches, feature_matches
@@ -84,7 +84,7 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
     s_local, t_local = src_xyz - origin, tgt_xyz - origin
     use2d = imagery is not None and mode in ("2d", "fusion")
     with timer.stage("resolution"):
-        res = mean_resolution(s_local, cfg.sampling.resolution_sample, cfg.seed)
+        res = mean_resolution(s_local, RESOLUTION_SAMPLE, cfg.seed)
     voxel = cfg.sampling.voxel_factor * res
     grid0 = np.minimum(s_local.min(axis=0), t_local.min(axis=0))
     descriptor = None if use2d and mode == "2d" else make_descriptor(cfg.descriptor)
