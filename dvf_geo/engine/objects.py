@@ -9,10 +9,10 @@ refined by point-to-point ICP at full resolution. Points match by position only:
 boulder is lit differently, and the grey of its true matches agrees less than that of a
 wrong motion that turns it less. A start scores by how closely its points meet the target's
 tangent planes, against the target components and the target points around them (a
-boulder's foot meets the ground there);
-the best few of each component are refined further with tighter correspondences, ending
-with point-to-plane steps (point-to-point ICP between two samplings of a surface stays off
-by a fraction of the point spacing), and the best one kept.
+boulder's foot meets the ground there); the best few of each component are refined further
+with tighter correspondences, ending with point-to-plane steps (point-to-point ICP between
+two samplings of a surface stays off by a fraction of the point spacing), and the best one
+kept.
 """
 
 from __future__ import annotations
