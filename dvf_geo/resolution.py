@@ -69,7 +69,7 @@ def spatial_coverage(xyz: np.ndarray, valid: np.ndarray, size: float,
         Grid origin (default: the points' minimum).
     """
     keys = voxel_keys(xyz, size, origin)
-    return float(len(np.unique(keys[valid])) / max(len(np.unique(keys)), 1))
+    return float(len(distinct(keys[valid])) / max(len(distinct(keys)), 1))
 
 
 def distinct(keys: np.ndarray) -> np.ndarray:
@@ -82,4 +82,3 @@ def distinct(keys: np.ndarray) -> np.ndarray:
     if len(s) < 2:
         return s
     return s[np.r_[True, s[1:] != s[:-1]]]
-

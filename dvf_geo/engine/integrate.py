@@ -181,7 +181,8 @@ def window_residual(xyz: np.ndarray, neighbours: np.ndarray, centre: np.ndarray,
     else:                            # one (motion, voxel) pair once
         ids = (motion.astype(np.int64)[:, None] * len(xyz) + win).ravel()
         order = np.argsort(ids)
-        first = np.r_[True, ids[order][1:] != ids[order][:-1]]
+        s = ids[order]
+        first = np.r_[True, s[1:] != s[:-1]]
         back = np.empty(len(ids), np.int64)
         back[order] = np.cumsum(first) - 1
         rows, pts = order[first] // (w + 1), win.ravel()[order[first]]

@@ -197,8 +197,9 @@ def partition(xyz: np.ndarray, voxel: float, cfg: PartitionConfig,
                     cfg.min_patch_points, cfg.iterations[level], threads)
         point_label = comp[current]
         levels.append(heavy_labels(point_label, weights, cfg.min_patch_points))
-        current = np.unique(point_label, return_inverse=True)[1]
-        va, vb, vw, vweights = _contract(a, b, w, current, weights)
+        if level < 2:               # the next level's graph
+            current = np.unique(point_label, return_inverse=True)[1]
+            va, vb, vw, vweights = _contract(a, b, w, current, weights)
     return levels, feats[:, 4:7].astype(np.float64), nbr
 
 

@@ -165,7 +165,8 @@ def split_components(src: Epoch, tgt: Epoch, context: tuple, explained: np.ndarr
                     src.ds.counts, min_w)
     # a piece with fewer point matches than a kept motion needs is not fitted at all
     keep = np.flatnonzero(cut >= 0)
-    held = np.bincount(cut[matches.src][cut[matches.src] >= 0], minlength=int(cut.max()) + 1)
+    at = cut[matches.src]
+    held = np.bincount(at[at >= 0], minlength=int(cut.max()) + 1)
     keep = keep[held[cut[keep]] >= MIN_SUPPORT]
     if len(keep) == 0:
         return None
@@ -204,8 +205,8 @@ def _keep_verified(src: Epoch, tgt: Epoch, part: dict, matches: PointMatches, tr
                     fc.ambiguity_shift * v, fc.inlier_factor * v, fc.ambiguity_floor * v)
     slot = np.full(len(part["valid"]), -1)
     slot[got] = group
-    vs = matches.src[slot[matches.src] >= 0]
-    vt = matches.tgt[slot[matches.src] >= 0]
+    on = slot[matches.src] >= 0
+    vs, vt = matches.src[on], matches.tgt[on]
     agree = np.linalg.norm(apply(part["R"], part["t"], vs, src.ds.xyz[vs]) - tgt.ds.xyz[vt],
                            axis=1) <= fc.ransac_threshold_factor * v
     support = np.bincount(slot[vs], agree, minlength=len(first))
