@@ -16,8 +16,9 @@ stage                   modules
 8. integration          :mod:`.integrate` (levels, local motion selection)
 9. residual and objects :mod:`.residual`, :mod:`.objects`, :mod:`.unexplained` (what no
                         level explains, registered anew; the fill)
-10. uncertainty         :mod:`.uncertainty` (each vector's covariance, the normal
-                        distance everywhere, the backward round trip)
+10. uncertainty         :mod:`.uncertainty` (each vector's covariance, the backward
+                        round trip), :mod:`.normal_distance` (M3C2-like, where no
+                        vector fixes the normal component)
 ======================  ==============================================================
 
 :func:`estimate_tile` (:mod:`.tile`) runs them in this order; :mod:`.groups` holds the

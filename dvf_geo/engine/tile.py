@@ -23,8 +23,8 @@ from .epoch import TileMatches, prepare_epoch
 from .fine import apply
 from .integrate import integrate_levels, local_least, motion_key, select_locally
 from .levels import VOXEL_FIELDS, estimate_level, no_motions
-from .uncertainty import (MotionCovariance, calibrated, cylinder_distance, disagreement,
-                          local_scatter)
+from .normal_distance import cylinder_distance, cylinder_normals
+from .uncertainty import MotionCovariance, calibrated, disagreement, local_scatter
 from .unexplained import fill_components, split_components, unexplained_pass
 
 
@@ -286,7 +286,9 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
     cyl = np.zeros(len(chosen_v), bool)
     cyl[pv[~use_vector]] = True
     free = np.flatnonzero(cyl)
-    cd, cv = cylinder_distance(src.ds.xyz, src.normals, free, cKDTree(src.ds.xyz), tree,
+    axis = src.normals.copy()
+    axis[free] = cylinder_normals(src.ds.xyz, free, v)
+    cd, cv = cylinder_distance(src.ds.xyz, axis, free, cKDTree(src.ds.xyz), tree,
                                tgt.ds.xyz, tgt.normals, v, cfg.max_displacement)
     vd, vv = np.full(len(chosen_v), np.nan), np.full(len(chosen_v), np.nan)
     vd[free], vv[free] = cd, cv
@@ -294,6 +296,7 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
     # component, however loosely it determines it: never less than M3C2
     use_vector |= has & ~np.isfinite(vd[pv])
     nd = np.where(use_vector, np.einsum("ij,ij->i", np.nan_to_num(disp), normal), vd[pv])
+    normal = np.where(use_vector[:, None], normal, axis[pv])
     nvar = np.where(use_vector, nvar, vv[pv])
     stats["uncertainty"] = {"motions": int(len(mc.ids)),
                             "inflation_median": float(np.median(mc.inflation))

@@ -15,10 +15,8 @@ directions along which the cost is flatter than its curvature says are widened t
 excludes (:meth:`MotionCovariance._profile`). ``docs/uncertainty.md`` states the model and
 what it assumes.
 
-Every source voxel whose target surface is within reach also gets a distance along its
-own normal: the vector's normal component where it has a vector, else an M3C2-like
-distance between the mean positions of both epochs' voxels in a short cylinder about the
-normal, centred on the target surface nearest along it.
+The M3C2-like normal distance where a vector does not fix its normal component is in
+:mod:`.normal_distance`.
 """
 
 from __future__ import annotations
@@ -45,10 +43,6 @@ RESIDUAL_FLOOR, RELATIVE_ERROR = 1.5, 0.02
 ALTERNATIVES = 4
 #: Doublings of the shift that tests how far a motion slides along its loosest directions.
 PROFILE_ROUNDS = 6
-#: Cylinder of the M3C2-like normal distance, in voxels: radius and half-length.
-CYLINDER_RADIUS, CYLINDER_HALF_LENGTH = 2.5, 5.0
-_CYLINDER_VOXELS = 32          # nearest voxels searched for each cylinder
-_MIN_CYLINDER_VOXELS = 2
 
 
 def _cross_matrix(a: np.ndarray) -> np.ndarray:
@@ -427,88 +421,6 @@ def calibrated(cov: np.ndarray, scatter: np.ndarray, residual_sd: np.ndarray,
                    lam + extra[:, None], FREE_VARIANCE)
     out[ok] = np.einsum("nik,nk,njk->nij", V, np.minimum(lam, FREE_VARIANCE), V)
     return out
-
-
-def _cylinder_side(x: np.ndarray, axes: np.ndarray, shift: np.ndarray, tree: cKDTree,
-                   pts: np.ndarray, r: float, h: float, chunk: int = 32_768):
-    """One side of the cylinders about ``x`` along ``axes[:, 0]`` (centred ``shift`` along
-    it): the voxels' mean position along the axis, the variance of that mean, their count
-    and the side's slope along the two tangents ``axes[:, 1:]``."""
-    mean, var, cnt = np.full(len(x), np.nan), np.full(len(x), np.nan), np.zeros(len(x), int)
-    slope = np.full((len(x), 2), np.nan)
-    k = min(_CYLINDER_VOXELS, len(pts))
-    for s in range(0, len(x), chunk):
-        sl = slice(s, s + chunk)
-        c = x[sl] + shift[sl, None] * axes[sl, 0].astype(np.float64)
-        dd, idx = tree.query(c, k=k, distance_upper_bound=np.hypot(r, h), workers=-1)
-        dd, idx = dd.reshape(len(c), -1), idx.reshape(len(c), -1)
-        found = np.isfinite(dd)
-        rel = (pts[np.where(found, idx, 0)] - x[sl, None, :]).astype(np.float32)
-        local = rel @ axes[sl].transpose(0, 2, 1)           # along, tangent 1, tangent 2
-        along = local[:, :, 0]
-        inside = found & (local[:, :, 1] ** 2 + local[:, :, 2] ** 2 <= r * r) \
-            & (np.abs(along - shift[sl, None]) <= h)
-        n_in = inside.sum(1)
-        w = inside.astype(np.float32)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            centre = (w[:, None, :] @ local)[:, 0] / n_in[:, None]
-            dev = (local - centre[:, None, :]) * w[:, :, None]
-            mean[sl], cnt[sl] = centre[:, 0], n_in
-            var[sl] = np.sum(dev[:, :, 0] ** 2, axis=1) / (n_in - 1) / n_in
-            slope[sl] = (dev[:, None, :, 0] @ dev[:, :, 1:])[:, 0] \
-                / np.sum(dev[:, :, 1:] ** 2, axis=1)
-    return mean, var, cnt, slope
-
-
-def cylinder_distance(xyz: np.ndarray, normals: np.ndarray, which: np.ndarray,
-                      src_tree: cKDTree, tree: cKDTree, tgt: np.ndarray,
-                      tgt_normals: np.ndarray, voxel: float, reach: float,
-                      widen: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """M3C2-like distance along each voxel's normal, and its variance, at ``which``.
-
-    The cylinder (radius :data:`CYLINDER_RADIUS` voxels, half-length
-    :data:`CYLINDER_HALF_LENGTH`) is centred at the voxel on the source side and on the
-    target surface nearest along the normal (found from the nearest target voxel within
-    ``reach``); the distance is the difference of the mean positions along the normal of
-    both sides' voxels in it, its variance the sum of both means' variances and of the
-    spread that the two sides' difference in tilt makes across the cylinder. Where a
-    side has fewer than 2 voxels in it, a cylinder twice as wide and long is tried
-    (``widen``); NaN where the target is out of reach or that fails too.
-    """
-    dist, var = np.full(len(which), np.nan), np.full(len(which), np.nan)
-    if len(which) == 0 or len(tgt) == 0:
-        return dist, var
-    x, n = xyz[which], normals[which]
-    d0, j = tree.query(x, k=1, distance_upper_bound=reach, workers=-1)
-    reached = np.isfinite(d0)
-    jj = np.where(reached, j, 0)
-    nq = tgt_normals[jj]
-    cosang = np.einsum("ij,ij->i", n, nq)
-    off = tgt[jj] - x
-    # where the nearest target voxel's tangent plane meets the normal line
-    s0 = np.where(np.abs(cosang) > 0.3, np.einsum("ij,ij->i", off, nq)
-                  / np.where(np.abs(cosang) > 0.3, cosang, 1.0),
-                  np.einsum("ij,ij->i", off, n))
-    s0 = np.clip(s0, -reach, reach)
-    r, h = CYLINDER_RADIUS * voxel, CYLINDER_HALF_LENGTH * voxel
-    helper = np.where(np.abs(n[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-    t1 = np.cross(n, helper)
-    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
-    axes = np.stack([n, t1, np.cross(n, t1)], axis=1).astype(np.float32)   # (n, 3, 3)
-    sides = [_cylinder_side(x, axes, np.zeros(len(x)), src_tree, xyz, r, h),
-             _cylinder_side(x, axes, s0, tree, tgt, r, h)]
-    (ms, vs, cs, gs), (mt, vt, ct, gt) = sides
-    ok = reached & (cs >= _MIN_CYLINDER_VOXELS) & (ct >= _MIN_CYLINDER_VOXELS)
-    # surfaces that are not parallel within the cylinder are apart by different amounts
-    # across it: their tilt difference over the radius counts as a uniform error
-    shape = np.nan_to_num(np.sum((gt - gs) ** 2, axis=1)) * r * r / 3.0
-    dist[ok] = (mt - ms)[ok]
-    var[ok] = (vs + vt + shape)[ok]
-    redo = np.flatnonzero(reached & ~ok)
-    if widen and len(redo):
-        dist[redo], var[redo] = cylinder_distance(xyz, normals, which[redo], src_tree, tree, tgt,
-                                                  tgt_normals, 2.0 * voxel, reach, False)
-    return dist, var
 
 
 def round_trip(points: np.ndarray, displacement: np.ndarray, cov: np.ndarray,

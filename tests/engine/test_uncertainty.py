@@ -8,10 +8,11 @@ from scipy.spatial import cKDTree
 
 from dvf_geo.dimensions import FREE_VARIANCE, significance, uncertainty_dimensions, within_95
 from dvf_geo.engine.fine import icp
+from dvf_geo.engine.normal_distance import cylinder_distance, cylinder_normals
+from dvf_geo.engine.partition import local_planes
 from dvf_geo.engine.uncertainty import (
     MotionCovariance,
     calibrated,
-    cylinder_distance,
     local_scatter,
     round_trip,
 )
@@ -152,6 +153,35 @@ def test_cylinder_distance_of_a_plane_shifted_along_its_normal():
     assert (np.sqrt(var[inner]) < 0.02).all() and (var[inner] > 0).all()
     d, _ = cylinder_distance(xyz, nrm, which, cKDTree(xyz), cKDTree(tgt), tgt, nrm, 0.3, 0.1)
     assert np.isnan(d).all()          # the target beyond reach: no answer
+
+
+def test_cylinder_distance_finds_the_surface_along_the_normal_beside_a_nearer_one():
+    # the target straight above lies 6 m along the normal; a nearer piece lies beside it
+    # (a hole or an occlusion about the normal): M3C2's long cylinder answers, so must we
+    xyz, nrm = _surface("plane", 30, 0.3)
+    centre = np.flatnonzero(np.all(np.isclose(xyz[:, :2], 4.5), axis=1))
+    above = xyz[np.linalg.norm(xyz[:, :2] - 4.5, axis=1) < 1.0] + [0.0, 0.0, 6.0]
+    beside = xyz[xyz[:, 0] > 6.5] + [0.0, 0.0, 0.2]
+    tgt = np.vstack([above, beside])
+    tn = np.tile([0.0, 0.0, 1.0], (len(tgt), 1))
+    d, var = cylinder_distance(xyz, nrm, centre, cKDTree(xyz), cKDTree(tgt), tgt, tn, 0.3, 8.0)
+    assert d[0] == pytest.approx(6.0, abs=1e-6) and var[0] >= 0
+    d, _ = cylinder_distance(xyz, nrm, centre, cKDTree(xyz), cKDTree(tgt), tgt, tn, 0.3, 4.0)
+    assert np.isnan(d[0])             # the surface along the normal is beyond reach
+
+
+def test_cylinder_normals_follow_the_surface_not_its_roughness():
+    rng = np.random.default_rng(7)
+    xy = rng.uniform(0.0, 12.0, (20_000, 2))
+    z = 0.2 * xy[:, 0] + rng.normal(0.0, 0.03, len(xy))          # rough, tilted plane
+    xyz = np.column_stack([xy, z])
+    which = np.flatnonzero(np.all((xy > 3) & (xy < 9), axis=1))
+    true = np.array([-0.2, 0.0, 1.0]) / np.hypot(0.2, 1.0)
+    coarse = cylinder_normals(xyz, which, 0.1)
+    fine = local_planes(xyz[which], 20, support=xyz)[1]       # the engine's own scale
+    angle = [np.degrees(np.arccos(np.clip(n @ true, -1, 1))) for n in (coarse, fine)]
+    assert (coarse[:, 2] > 0).all()
+    assert np.median(angle[0]) < 0.5 * np.median(angle[1]) and np.median(angle[0]) < 2.0
 
 
 
