@@ -94,14 +94,10 @@ def _along_axis(x: np.ndarray, axes: np.ndarray, tree: cKDTree, pts: np.ndarray,
     m = len(x)
     side = _cylinder_side(np.tile(x, (len(shifts), 1)), np.tile(axes, (len(shifts), 1, 1)),
                           np.repeat(shifts, m), tree, pts, r, h, reach)
-    cnt = side[2].reshape(len(shifts), m)
-    hit = cnt >= _MIN_CYLINDER_VOXELS
-    first = np.argmax(hit, axis=0)
+    # the first cylinder that holds enough; where none does, the first (too few: no answer)
+    first = np.argmax(side[2].reshape(len(shifts), m) >= _MIN_CYLINDER_VOXELS, axis=0)
     pick = first * m + np.arange(m)
-    found = hit.any(axis=0)
-    mean, var, cnt, slope = (v[pick] for v in side)
-    return (np.where(found, mean, np.nan), np.where(found, var, np.nan),
-            np.where(found, cnt, 0), np.where(found[:, None], slope, np.nan))
+    return tuple(v[pick] for v in side)
 
 
 def cylinder_distance(xyz: np.ndarray, normals: np.ndarray, which: np.ndarray,
