@@ -12,7 +12,8 @@ stage                   modules
                         :mod:`.coarse2d` (image matches lifted to 3D, patch votes)
 6. refinement           :mod:`.refine` (MADD)
 7. fine matching        :mod:`.fine` (RANSAC, Kabsch, ICP), :mod:`.levels` (one motion
-                        per patch of a level)
+                        per patch of a level), :mod:`.beside` (the coarser levels in a
+                        helper process beside the finest)
 8. integration          :mod:`.integrate` (levels, local motion selection)
 9. residual and objects :mod:`.residual`, :mod:`.objects`, :mod:`.unexplained` (what no
                         level explains, registered anew; the fill)

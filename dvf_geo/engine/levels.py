@@ -46,6 +46,15 @@ def _touching(labels: np.ndarray, focus: np.ndarray | None) -> np.ndarray:
     return np.where(keep[labels + 1], labels, -1)
 
 
+def sample_draws(lab_s: np.ndarray, lab_t: np.ndarray, focus: np.ndarray | None) -> int:
+    """How many uniform numbers :func:`estimate_level` draws from its generator (the
+    scorer's sample of every patch voxel), known before it runs."""
+    lab = _touching(lab_s, focus)
+    if lab.max() < 0 or lab_t.max() < 0:
+        return 0
+    return int(np.count_nonzero(lab >= 0))
+
+
 class _Hypotheses:
     """Motion hypotheses (patch, R, t, MADD) scored by a short ICP on sampled points."""
 

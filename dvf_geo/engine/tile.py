@@ -16,13 +16,14 @@ from ..dimensions import DETERMINED_LIMIT, FREE_VARIANCE, packed_covariance
 from ..progress import silent
 from ..resolution import RESOLUTION_SAMPLE, mean_resolution
 from ..timing import Timer
+from .beside import Beside, helper
 from .coarse2d import Imagery, tile_image_matches
 from .coarse3d import PointMatches, feature_matches
 from .descriptors import make_descriptor
 from .epoch import TileMatches, prepare_epoch
 from .fine import apply
 from .integrate import integrate_levels, local_least, motion_key, select_locally
-from .levels import VOXEL_FIELDS, estimate_level, no_motions
+from .levels import VOXEL_FIELDS, estimate_level, no_motions, sample_draws
 from .normal_distance import cylinder_distance, cylinder_normals
 from .uncertainty import MotionCovariance, calibrated, disagreement, local_scatter
 from .unexplained import fill_components, split_components, unexplained_pass
@@ -79,7 +80,7 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
         point are estimated.
     """
     timer = timer or Timer()
-    rng = np.random.default_rng(cfg.seed)
+    helper()                                   # the helper starts while the tile is prepared
     origin = src_xyz.min(axis=0) if origin is None else np.asarray(origin, np.float64)
     s_local, t_local = src_xyz - origin, tgt_xyz - origin
     use2d = imagery is not None and mode in ("2d", "fusion")
@@ -111,13 +112,25 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
     if core is not None and len(core) < len(s_local):
         focus = np.zeros(len(src.ds), bool)
         focus[src.ds.point_voxel[core]] = True
-    per_level = []
-    for n, lev in enumerate(cfg.levels):
-        progress(f"level {lev}", 0.5 + 0.45 * n / len(cfg.levels))
-        with timer.stage(f"level{lev}"):
-            per_level.append(estimate_level(src, tgt, src.levels[lev - 1],
-                                            tgt.levels[lev - 1], f"level{lev}", matches, pm,
-                                            tree, cfg, rng, stats, focus))
+    # the finest level here, the coarser ones beside it; each level draws from the run's
+    # generator where the levels one after another would (they draw known amounts)
+    progress("levels", 0.5)
+    skip = np.cumsum([0] + [sample_draws(src.levels[lev - 1], tgt.levels[lev - 1], focus)
+                            for lev in cfg.levels])
+    plan = [(lev, int(k)) for lev, k in zip(cfg.levels, skip)]
+    rng = _generator(cfg.seed, int(skip[-1]))
+    later = Beside(_levels, src, tgt, plan[1:], matches, pm, None, cfg, focus) \
+        if len(plan) > 1 else None
+    per_level, level_stats, times = _levels(src, tgt, plan[:1], matches, pm, tree, cfg, focus)
+    if later is not None:
+        with timer.stage("levels_wait"):
+            more = later.result()
+        per_level += more[0]
+        level_stats.update(more[1])
+        times.update(more[2])
+    stats.update(level_stats)
+    for name, seconds in times.items():
+        timer.stages[name] = timer.stages.get(name, 0.0) + seconds
     chosen_v = integrate_levels([r["valid"] for r in per_level], tuple(cfg.levels))
     nv = len(src.ds)
     # the chosen motion of every voxel and what supports it (the keys of a level's result)
@@ -197,6 +210,30 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
                         np.where(on, vox["rmse"][pv], np.nan), np.where(on, vox["frac"][pv], 0.0),
                         (vox["anchored"][pv] & on).astype(np.uint8), cov, normal, nd, nvar,
                         degenerate[pv] & on, res, stats)
+
+
+def _generator(seed: int, skip: int) -> np.random.Generator:
+    """``np.random.default_rng(seed)`` after ``skip`` uniform draws (one step each)."""
+    bits = np.random.PCG64(seed)
+    bits.advance(skip)
+    return np.random.Generator(bits)
+
+
+def _levels(src, tgt, plan: list[tuple[int, int]], matches: PointMatches, pm: TileMatches,
+            tree: cKDTree | None, cfg: RunConfig, focus: np.ndarray | None
+            ) -> tuple[list[dict], dict, dict]:
+    """One motion per patch of each level of ``plan`` (level, draws before it): the
+    results, their statistics and their wall times (``tree``: the target voxels' KD-tree,
+    built here if None)."""
+    tree = cKDTree(tgt.ds.xyz) if tree is None else tree
+    out, stats, timer = [], {}, Timer()
+    for lev, skip in plan:
+        rng = _generator(cfg.seed, skip)
+        with timer.stage(f"level{lev}"):
+            out.append(estimate_level(src, tgt, src.levels[lev - 1], tgt.levels[lev - 1],
+                                      f"level{lev}", matches, pm, tree, cfg, rng, stats,
+                                      focus))
+    return out, stats, timer.stages
 
 
 def _adopt(chosen_v: np.ndarray, vox: dict, result: dict, sel: np.ndarray) -> None:

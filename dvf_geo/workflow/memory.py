@@ -28,6 +28,11 @@ BASE_BYTES = 500 * 2**20
 POINT_BYTES = 1_700
 #: Peak bytes per pixel of the largest image (a matcher holds a few images at once).
 PIXEL_BYTES = 40
+#: The engine's helper process beside a tile estimated in this process (``engine.beside``;
+#: measured 0.6 GB at its peak on a 0.5M + 0.5M point tile, about 0.5 kB per point; with
+#: a margin): its own interpreter, and per context point of either epoch.
+HELPER_BYTES = 150 * 2**20
+HELPER_POINT_BYTES = 700
 #: Default budget: this share of the machine's memory.
 SHARE = 0.75
 #: Peak bytes of a series per reference point and pair beyond BASE_BYTES (measured 0.3 kB
@@ -94,10 +99,13 @@ def gigabytes(n: float) -> str:
     return f"{n / 1e9:.1f} GB"
 
 
-def tile_bytes(source_points: int, target_points: int, image_pixels: int = 0) -> int:
-    """Estimated peak resident memory of one process estimating a tile (bytes)."""
-    return BASE_BYTES + POINT_BYTES * (source_points + target_points) \
-        + PIXEL_BYTES * image_pixels
+def tile_bytes(source_points: int, target_points: int, image_pixels: int = 0,
+               helper: bool = False) -> int:
+    """Estimated peak resident memory of one process estimating a tile (bytes), and of its
+    helper process (``helper``: the tile runs in this process, not on a Dask worker)."""
+    points = source_points + target_points
+    return BASE_BYTES + POINT_BYTES * points + PIXEL_BYTES * image_pixels \
+        + (HELPER_BYTES + HELPER_POINT_BYTES * points if helper else 0)
 
 
 @dataclass(frozen=True)
@@ -108,18 +116,23 @@ class MemoryPlan:
     largest_tile: int        # bytes, the largest tile's estimate
     workers: int | None      # local workers to start (None: in this process)
     worker_limit: int | None  # bytes per local worker
+    helper: bool = False     # the engine's helper process fits beside each tile
 
     def to_dict(self) -> dict:
         return {"budget_bytes": self.budget, "largest_tile_bytes": self.largest_tile,
-                "workers": self.workers, "worker_limit_bytes": self.worker_limit}
+                "workers": self.workers, "worker_limit_bytes": self.worker_limit,
+                "helper": self.helper}
 
 
 def plan_memory(needs: list[int], budget: int | None, workers: int | None,
-                worker_limit: int | None, log=print) -> MemoryPlan:
+                worker_limit: int | None, log=print,
+                with_helper: list[int] | None = None) -> MemoryPlan:
     """Fit the tiles' estimates ``needs`` into the budget; raise before any work if not.
 
     ``workers``: local Dask workers asked for (None: in this process); ``worker_limit``:
-    ``--worker-memory`` (None: the budget shared by the workers).
+    ``--worker-memory`` (None: the budget shared by the workers); ``with_helper``: the
+    estimates with the engine's helper process (tiles in this process): it runs only where
+    they fit too.
     """
     budget = budget if budget is not None else int(SHARE * machine_bytes())
     largest = max(needs, default=0)
@@ -129,7 +142,11 @@ def plan_memory(needs: list[int], budget: int | None, workers: int | None,
         raise ResourceError(f"tile {worst} needs about {gigabytes(largest)} of memory, more "
                             f"than the budget of {gigabytes(budget)}: {hint}")
     if workers is None:
-        return MemoryPlan(budget, largest, None, None)
+        helper = with_helper is not None and max(with_helper, default=0) <= budget
+        if with_helper is not None and not helper:
+            log(f"memory: no helper process: a tile with it needs about "
+                f"{gigabytes(max(with_helper))} of the {gigabytes(budget)} budget")
+        return MemoryPlan(budget, largest, None, None, helper)
     fit = max(1, budget // max(largest, 1))
     n = min(workers, fit)
     if n < workers:

@@ -18,6 +18,7 @@ from ..config import RunConfig
 from ..dimensions import (FREE_VARIANCE, UNCERTAINTY_DESCRIPTIONS, packed_covariance,
                           uncertainty_dimensions)
 from ..engine import Imagery
+from ..engine.beside import allowed
 from ..errors import InputError
 from ..products.gis import write_gpkg
 from ..products.laz import write_dvf
@@ -186,8 +187,11 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
             tasks, context = plan(src, tgt, cfg, mode, images, work, fp)
             pixels = max((c.width * c.height for s in (imagery.source, imagery.target)
                           for c in s.model.cameras.values()), default=0) if imagery else 0
+            here = workers is None and scheduler is None     # tiles in this process
             mem = plan_memory([tile_bytes(a, b, pixels) for a, b in context], budget,
-                              workers if scheduler is None else None, worker_limit, log)
+                              workers if scheduler is None else None, worker_limit, log,
+                              [tile_bytes(a, b, pixels, True) for a, b in context]
+                              if here else None)
             check_free_space(out, src.count * (PRODUCT_BYTES + COPC_BYTES * copc) + 2**24)
         for epoch in (src, tgt):
             if len(tasks) > 1 and not epoch.copc:
@@ -205,7 +209,8 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
             write_json(work / "manifest.json", manifest)
 
         t0 = time.perf_counter()
-        with output_faults(out):                  # a full disk, a read-only or removed folder
+        # a full disk, a read-only or removed folder; no helper where it does not fit
+        with output_faults(out), allowed(mem.helper or not here):
             execution = execute(tasks, done, lambda s, f: progress(s, 0.03 + 0.85 * f), log,
                                 mem.workers if scheduler is None else None, scheduler,
                                 mem.worker_limit or "auto")

@@ -65,6 +65,16 @@ def test_plan_runs_as_many_workers_as_the_budget_holds():
     assert plan_memory([need], need, None, None).workers is None
 
 
+def test_the_helper_process_runs_only_where_the_budget_holds_it_too():
+    alone, both = tile_bytes(500_000, 500_000), tile_bytes(500_000, 500_000, helper=True)
+    assert both > alone
+    logs = []
+    assert plan_memory([alone], both, None, None, logs.append, [both]).helper and not logs
+    tight = plan_memory([alone], both - 1, None, None, logs.append, [both])
+    assert not tight.helper and "no helper process" in logs[0]
+    assert not plan_memory([alone], 10 * both, 2, None, logs.append).helper
+
+
 def test_a_tile_beyond_the_budget_stops_before_any_work():
     need = tile_bytes(1_000_000, 1_000_000)
     with pytest.raises(ResourceError, match="tile 1 needs about .* budget"):

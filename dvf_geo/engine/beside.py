@@ -1,0 +1,183 @@
+"""Work beside the tile's own: one helper process that takes a share of a tile's stages.
+
+Most of a tile's stages are numpy and Python on one core; a second process computes the
+coarser partition levels while this one computes the finest, so both cores work. The
+helper is used only where the process may use two cores and is not itself one of several
+Dask workers (they already keep the cores busy). Its results are exactly those of the same
+call in this process, which is where the work falls back to when the helper cannot run it
+(disabled, killed, out of memory).
+
+The helper is a plain Python child (:data:`_BOOT`) that reads pickled calls from its
+standard input and writes their results to its standard output: unlike
+multiprocessing's children it never imports the caller's main module, so a script without
+an ``if __name__ == "__main__"`` guard is not run twice.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import threading
+from contextlib import contextmanager
+from typing import Callable
+
+_BOOT = ("import pickle, sys; sys.path[:] = pickle.load(sys.stdin.buffer); "
+         "from dvf_geo.engine.beside import _serve; _serve()")
+_HELPER: _Helper | None = None
+_ENABLED = True
+
+
+def enable(on: bool) -> None:
+    """Allow (default) or forbid the helper process (the tests compare both)."""
+    global _ENABLED
+    _ENABLED = bool(on)
+    if not on:
+        _discard()
+
+
+@contextmanager
+def allowed(on: bool):
+    """Within the block, the helper is allowed (as before) or forbidden (``on`` False:
+    the run's memory budget has no room for it)."""
+    before = _ENABLED
+    enable(before and on)
+    try:
+        yield
+    finally:
+        enable(before)
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:          # not on Linux
+        return os.cpu_count() or 1
+
+
+def _in_dask_worker() -> bool:
+    if "distributed" not in sys.modules:
+        return False
+    from distributed import get_worker
+    try:
+        get_worker()
+    except ValueError:
+        return False
+    return True
+
+
+class _Helper:
+    """The child process and its two pipes; one call at a time."""
+
+    def __init__(self) -> None:
+        self.proc = subprocess.Popen([sys.executable, "-c", _BOOT], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, close_fds=True)
+        self.lock = threading.Lock()
+        self._send(list(sys.path))
+
+    def _send(self, obj) -> None:
+        pickle.dump(obj, self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+        self.proc.stdin.flush()
+
+    def call(self, fn: Callable, args: tuple) -> None:
+        self._send((fn, args))
+
+    def answer(self):
+        ok, value = pickle.load(self.proc.stdout)
+        if not ok:
+            raise value
+        return value
+
+    def close(self) -> None:
+        for f in (self.proc.stdin, self.proc.stdout):
+            try:
+                f.close()
+            except OSError:
+                pass
+        try:
+            self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+
+
+def helper() -> _Helper | None:
+    """The helper process (started on first use, kept for the run), or None where it does
+    not pay or is not allowed."""
+    global _HELPER
+    if not _ENABLED or _cores() < 2 or _in_dask_worker():
+        return None
+    if _HELPER is not None and _HELPER.proc.poll() is not None:
+        _discard()
+    if _HELPER is None:
+        try:
+            _HELPER = _Helper()
+        except OSError:
+            return None
+    return _HELPER
+
+
+def _discard() -> None:
+    """Forget the helper (broken or no longer wanted); the next tile starts a new one."""
+    global _HELPER
+    if _HELPER is not None:
+        _HELPER.close()
+    _HELPER = None
+
+
+class Beside:
+    """``fn(*args)`` computed in the helper process if there is one, else (or if the helper
+    fails) in this process when :meth:`result` is asked for. ``fn`` must be importable."""
+
+    def __init__(self, fn: Callable, *args) -> None:
+        self._fn, self._args = fn, args
+        self._helper = helper()
+        if self._helper is not None and not self._helper.lock.acquire(blocking=False):
+            self._helper = None                # busy (another thread's call): here
+        if self._helper is not None:
+            try:
+                self._helper.call(fn, args)
+            except (OSError, pickle.PicklingError):
+                self._release(broken=True)
+
+    def _release(self, broken: bool = False) -> None:
+        if self._helper is not None:
+            self._helper.lock.release()
+            if broken:
+                _discard()
+        self._helper = None
+
+    def __del__(self) -> None:
+        if getattr(self, "_helper", None) is not None:    # abandoned: its answer unread
+            self._release(broken=True)
+
+    def result(self):
+        """The result (computed here if the helper could not)."""
+        if self._helper is not None:
+            broken = False
+            try:
+                return self._helper.answer()
+            except (OSError, EOFError, pickle.UnpicklingError):
+                broken = True                  # killed: computed here
+            finally:
+                self._release(broken)
+        return self._fn(*self._args)
+
+
+def _serve() -> None:
+    """The helper's loop: calls in, results (or the exception) out, until its input ends."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the caller's Ctrl-C is the caller's
+    stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
+    sys.stdout = sys.stderr                     # nothing else may write to the pipe
+    while True:
+        try:
+            fn, args = pickle.load(stdin)
+        except EOFError:
+            return
+        try:
+            answer = (True, fn(*args))
+        except Exception as exc:           # noqa: BLE001 - raised again in the caller
+            answer = (False, exc)
+        pickle.dump(answer, stdout, protocol=pickle.HIGHEST_PROTOCOL)
+        stdout.flush()

@@ -1,0 +1,81 @@
+"""The helper process: same results as in this process, and a fallback when it fails."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from dvf_geo.engine import beside
+from dvf_geo.errors import InputError
+
+needs_two = pytest.mark.skipif(beside._cores() < 2, reason="the helper needs two cores")
+
+
+def _where(parent: int, x: np.ndarray) -> tuple[bool, np.ndarray]:
+    return os.getpid() != parent, x * 2
+
+
+def _die_unless(parent: int) -> str:
+    if os.getpid() != parent:
+        os._exit(3)                          # the helper is killed mid-call
+    return "here"
+
+
+def _fail(parent: int) -> None:
+    raise InputError("bad tile", "tile.laz")
+
+
+@needs_two
+def test_helper_computes_beside_this_process_and_falls_back_when_killed():
+    beside.enable(True)
+    x = np.arange(10.0)
+    away, y = beside.Beside(_where, os.getpid(), x).result()
+    assert away and np.array_equal(y, x * 2)
+    # a killed helper: the call is computed here, the next one starts a new helper
+    assert beside.Beside(_die_unless, os.getpid()).result() == "here"
+    away, _ = beside.Beside(_where, os.getpid(), x).result()
+    assert away
+    # an error in the helper is raised here, and the helper lives on
+    with pytest.raises(InputError, match="bad tile"):
+        beside.Beside(_fail, os.getpid()).result()
+    assert beside.Beside(_where, os.getpid(), x).result()[0]
+
+
+def test_disabled_helper_computes_here():
+    beside.enable(False)
+    try:
+        away, y = beside.Beside(_where, os.getpid(), np.ones(3)).result()
+    finally:
+        beside.enable(True)
+    assert not away and np.array_equal(y, np.full(3, 2.0))
+
+
+@needs_two
+def test_tile_is_the_same_with_and_without_the_helper(tiny_scene):
+    from dvf_geo.config import RunConfig
+    from dvf_geo.engine import estimate_tile
+    from dvf_geo.io import read_points
+
+    src = read_points(tiny_scene / "source.laz").xyz
+    tgt = read_points(tiny_scene / "target.laz").xyz
+    cfg = RunConfig(max_displacement=5.0)
+    with_helper = estimate_tile(src, tgt, cfg)
+    beside.enable(False)
+    try:
+        alone = estimate_tile(src, tgt, cfg)
+    finally:
+        beside.enable(True)
+    for field in ("displacement", "level", "patch", "covariance", "normal_distance"):
+        np.testing.assert_array_equal(getattr(with_helper, field), getattr(alone, field))
+    assert with_helper.stats["level2"] == alone.stats["level2"]
+
+
+@needs_two
+def test_abandoned_call_does_not_block_the_next():
+    beside.enable(True)
+    pending = beside.Beside(_where, os.getpid(), np.ones(2))
+    del pending                     # an error in between: its answer is never read
+    away, y = beside.Beside(_where, os.getpid(), np.ones(2)).result()
+    assert away and np.array_equal(y, np.full(2, 2.0))
