@@ -15,12 +15,14 @@ import hashlib
 import json
 import os
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from .. import __version__
 from ..atomic import (
+    atomic_path,
     output_faults,
     prepare_out_dir,
     run_lock,
@@ -28,7 +30,7 @@ from ..atomic import (
     write_json,
 )
 from ..config import RunConfig
-from ..dimensions import DETERMINED_LIMIT, stored_covariance, trace_below
+from ..dimensions import COVARIANCE_NAMES, DETERMINED_LIMIT, stored_covariance, trace_below
 from ..errors import InputError
 from ..io import read_points
 from ..io.stream import EpochFile
@@ -183,17 +185,46 @@ class PairField:
     lod: np.ndarray
 
 
+#: What a series reads of a pair's ``displacements.laz``, kept beside it in
+#: :data:`PAIR_CACHE` (an appended epoch then decompresses only its own two pairs).
+PAIR_DIMS = ("DisplacementX", "DisplacementY", "DisplacementZ", *COVARIANCE_NAMES,
+             "DVFNormalX", "DVFNormalY", "DVFNormalZ", "DVFNormalDistance", "DVFNormalLoD95")
+PAIR_CACHE = "series_read.npz"
+
+
+def _pair_points(folder: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """A pair's points and :data:`PAIR_DIMS`, from the cache where it belongs to this very
+    ``displacements.laz`` (its size and time), else from the file (and cached; a damaged
+    or stale cache is read past and replaced, a read-only folder keeps none)."""
+    laz, cache = folder / "displacements.laz", folder / PAIR_CACHE
+    st = laz.stat()
+    stamp = np.array([st.st_size, st.st_mtime_ns], np.int64)
+    try:
+        with np.load(cache) as z:
+            if np.array_equal(z["stamp"], stamp):
+                return z["xyz"], {k: z[k] for k in PAIR_DIMS}
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        pass
+    cloud = read_points(laz)
+    dims = {k: cloud.dims[k] for k in PAIR_DIMS}
+    try:
+        with atomic_path(cache) as tmp, open(tmp, "wb") as f:
+            np.savez(f, stamp=stamp, xyz=cloud.xyz, **dims)
+    except OSError:
+        pass
+    return cloud.xyz, dims
+
+
 def read_pair(folder: Path) -> PairField:
     """The observations of a pair's ``displacements.laz`` (see :func:`.observation`)."""
-    cloud = read_points(folder / "displacements.laz")
-    dims = cloud.dims
+    xyz, dims = _pair_points(folder)
     vector = np.column_stack([dims[f"Displacement{c}"] for c in "XYZ"]).astype(np.float64)
     cov = stored_covariance(dims)
     normal = np.column_stack([dims[f"DVFNormal{c}"] for c in "XYZ"]).astype(np.float64)
     nd = dims["DVFNormalDistance"].astype(np.float64)
     nvar = (dims["DVFNormalLoD95"].astype(np.float64) / 1.96) ** 2
     d, cov = observation(vector, cov, normal, nd, nvar)
-    return PairField(cloud.xyz, d, cov, normal, vector, nd, dims["DVFNormalLoD95"])
+    return PairField(xyz, d, cov, normal, vector, nd, dims["DVFNormalLoD95"])
 
 
 def _on_reference(field: PairField, xyz0: np.ndarray) -> np.ndarray:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 
@@ -105,6 +106,29 @@ def test_resume_recomputes_nothing_finished(done, scene, tmp_path):
     short = series_from_args([str(scene / f"epochs/E{k}.laz") for k in range(3)], None)
     info3 = series(short, copy, overwrite=True, log=lambda m: None)
     assert info3["pairs_computed"] == 0 and info3["time_unit"] == "epoch step"
+
+
+def test_pairs_are_read_back_through_a_cache_that_follows_the_file(done, tmp_path):
+    from dvf_geo.workflow.series import PAIR_CACHE, read_pair
+
+    out, _ = done
+    folder = tmp_path / "E0-E3"
+    shutil.copytree(out / "pairs/E0-E3", folder)
+    (folder / PAIR_CACHE).unlink(missing_ok=True)
+    first = read_pair(folder)                        # from the file, and cached
+    assert (folder / PAIR_CACHE).is_file()
+    again = read_pair(folder)                        # from the cache: the same arrays
+    for a, b in zip(dataclasses.astuple(first), dataclasses.astuple(again)):
+        np.testing.assert_array_equal(a, b)
+    (folder / PAIR_CACHE).write_bytes(b"damaged")    # read past and replaced
+    np.testing.assert_array_equal(read_pair(folder).d, first.d)
+    # a pair computed again: the cache of the old file is not used
+    cloud = read_points(folder / "displacements.laz")
+    cloud.dims["DisplacementX"] = cloud.dims["DisplacementX"] + 1.0
+    write_points(folder / "displacements.laz", cloud)
+    moved = read_pair(folder).vector[:, 0]
+    ok = np.isfinite(first.vector[:, 0])
+    np.testing.assert_allclose(moved[ok], first.vector[ok, 0] + 1.0, atol=1e-3)
 
 
 def test_pairs_on_dask_give_the_same_field(done, scene, tmp_path):
