@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import re
 import signal
 import subprocess
 import sys
@@ -26,6 +27,8 @@ from typing import Callable
 
 _BOOT = ("import pickle, sys; sys.path[:] = pickle.load(sys.stdin.buffer); "
          "from dvf_geo.engine.beside import _serve; _serve()")
+#: The interpreter can start the helper (not an application embedding Python).
+_PYTHON = re.compile(r"python[0-9.]*(\.exe)?", re.IGNORECASE)
 _HELPER: _Helper | None = None
 _ENABLED = True
 
@@ -106,7 +109,8 @@ def helper() -> _Helper | None:
     """The helper process (started on first use, kept for the run), or None where it does
     not pay or is not allowed."""
     global _HELPER
-    if not _ENABLED or _cores() < 2 or _in_dask_worker():
+    if not _ENABLED or _cores() < 2 or _in_dask_worker() or not _PYTHON.fullmatch(
+            os.path.basename(sys.executable or "")):     # embedded (QGIS) or frozen
         return None
     if _HELPER is not None and _HELPER.proc.poll() is not None:
         _discard()
