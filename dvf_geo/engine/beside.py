@@ -142,8 +142,8 @@ class Beside:
         if self._helper is not None:
             try:
                 self._helper.call(fn, args)
-            except (OSError, pickle.PicklingError):
-                self._release(broken=True)
+            except (OSError, pickle.PicklingError, TypeError, AttributeError):
+                self._release(broken=True)     # not sent whole (or at all): here
 
     def _release(self, broken: bool = False) -> None:
         if self._helper is not None:
@@ -162,8 +162,8 @@ class Beside:
             broken = False
             try:
                 return self._helper.answer()
-            except (OSError, EOFError, pickle.UnpicklingError):
-                broken = True                  # killed: computed here
+            except (OSError, EOFError, pickle.UnpicklingError, TypeError, AttributeError):
+                broken = True                  # killed, or an answer not read whole: here
             finally:
                 self._release(broken)
         return self._fn(*self._args)

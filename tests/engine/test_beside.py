@@ -79,3 +79,15 @@ def test_abandoned_call_does_not_block_the_next():
     del pending                     # an error in between: its answer is never read
     away, y = beside.Beside(_where, os.getpid(), np.ones(2)).result()
     assert away and np.array_equal(y, np.full(2, 2.0))
+
+
+def test_arguments_that_do_not_pickle_are_computed_here():
+    import threading
+
+    beside.enable(True)
+    lock = threading.Lock()                # cannot be pickled
+    assert beside.Beside(_holds, os.getpid(), lock).result() == (False, True)
+
+
+def _holds(parent: int, lock) -> tuple[bool, bool]:
+    return os.getpid() != parent, lock is not None
