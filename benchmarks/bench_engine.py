@@ -83,12 +83,19 @@ def _child(queue, scene: Path, out: Path, method: str, toml: str, images: bool) 
 
 
 def _peak_kib() -> int:
-    """This process's peak resident memory (KiB): VmHWM, which a spawned child does not
-    inherit from its parent (ru_maxrss does)."""
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmHWM:"):
-            return int(line.split()[1])
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    """Peak resident memory (KiB) of this process and of the engine's helper process
+    together (the sum of their peaks: an upper bound of the run's): VmHWM, which a spawned
+    child does not inherit from its parent (ru_maxrss does)."""
+    from dvf_geo.engine.beside import helper_pid
+
+    total = 0
+    for who in ("self", helper_pid()):
+        try:
+            lines = Path(f"/proc/{who}/status").read_text().splitlines()
+        except (OSError, TypeError):
+            continue
+        total += next((int(x.split()[1]) for x in lines if x.startswith("VmHWM:")), 0)
+    return total or resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 
 
 def measure(scene: Path, out: Path, method: str, toml: str, images: bool = False):

@@ -122,6 +122,11 @@ def helper() -> _Helper | None:
     return _HELPER
 
 
+def helper_pid() -> int | None:
+    """The running helper's process id (the benchmarks add its memory), or None."""
+    return _HELPER.proc.pid if _HELPER is not None and _HELPER.proc.poll() is None else None
+
+
 def _discard() -> None:
     """Forget the helper (broken or no longer wanted); the next tile starts a new one."""
     global _HELPER
