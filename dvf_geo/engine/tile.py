@@ -137,8 +137,7 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
     vox = no_motions(nv)
     for k, lev in enumerate(cfg.levels):
         sel = chosen_v == lev
-        for f in VOXEL_FIELDS:
-            vox[f][sel] = per_level[k][f][sel]
+        _copy(vox, per_level[k], sel)
     if cfg.fine.local_selection and src.neighbours.shape[1]:
         with timer.stage("local_selection"):
             chosen_v, vox, stats["local_selection_changed"] = select_locally(
@@ -169,8 +168,7 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
     for k, lev in enumerate(cfg.levels):
         sel = (chosen_v == 0) & per_level[k].get("degenerate", np.zeros(nv, bool))
         degenerate |= sel
-        for f in VOXEL_FIELDS:
-            vox[f][sel] = per_level[k][f][sel]
+        _copy(vox, per_level[k], sel)
         chosen_v[sel] = lev
         stats[f"level{lev}"]["degenerate_voxels"] = int(sel.sum())
     # what is still left takes a level's least translation of its patch voxel by voxel,
@@ -184,8 +182,7 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
             sel = pick == k
             if not sel.any():
                 continue
-            for f in VOXEL_FIELDS:
-                vox[f][sel] = per_level[k]["least"][f][sel]
+            _copy(vox, per_level[k]["least"], sel)
             vox["patch"][sel] += offset
             chosen_v[sel] = lev
             degenerate |= sel
@@ -236,12 +233,17 @@ def _levels(src, tgt, plan: list[tuple[int, int]], matches: PointMatches, pm: Ti
     return out, stats, timer.stages
 
 
+def _copy(vox: dict, result: dict, sel: np.ndarray) -> None:
+    """The ``sel`` voxels take ``result``'s motion and what supports it (in place)."""
+    for f in VOXEL_FIELDS:
+        vox[f][sel] = result[f][sel]
+
+
 def _adopt(chosen_v: np.ndarray, vox: dict, result: dict, sel: np.ndarray) -> None:
     """The ``sel`` voxels take ``result``'s motions (in place), their patch ids apart from
     those already given, at level 1 (finer than any level's patches)."""
     offset = int(vox["patch"].max()) + 1
-    for f in VOXEL_FIELDS:
-        vox[f][sel] = result[f][sel]
+    _copy(vox, result, sel)
     vox["patch"][sel] += offset
     chosen_v[sel] = 1
 
