@@ -8,6 +8,7 @@ output holds every source point once, tile after tile.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
 from pathlib import Path
 
@@ -89,8 +90,10 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
     n_points, per_level = 0, np.zeros(4, np.int64)
     keys_all, keys_valid, keys_normal = [], [], []
     n_normal = 0
-    writer = None
-    with ExitStack() as stack:             # the LAZ is renamed into place only if all went well
+    writer, written = None, None
+    # the LAZ is renamed into place only if all went well; the GeoPackage is written in a
+    # thread (GDAL releases the interpreter) while the last tile's LAZ part is written
+    with ExitStack() as stack, ThreadPoolExecutor(1) as pool:
         for k, task in enumerate(tasks):
             progress(f"merge: tile {k + 1}/{len(tasks)}", k / len(tasks))
             ctx, core = read_core(task, margin=0.0)
@@ -116,7 +119,6 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
                 writer = stack.enter_context(LasStreamWriter(
                     out / "displacements.laz", cloud.subset(slice(0, 0)), types,
                     {**DVF_DESCRIPTIONS, **UNCERTAINTY_DESCRIPTIONS, **EXTRA_DESCRIPTIONS}))
-            writer.write(cloud, dims | unc | extra)
             level = dims["DVFLevel"]
             est = int((level > 0).sum())
             if gpkg:
@@ -128,6 +130,10 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
                            arrows=max(1, int(np.ceil(DEFAULT_ARROWS * est / estimated))),
                            normal_max_points=max(1, int(np.ceil(max_points * len(cloud)
                                                                 / core_points))))
+                if k == len(tasks) - 1:
+                    progress("merge: GeoPackage", 0.99)
+                    written = pool.submit(layers.write, out / "displacements.gpkg")
+            writer.write(cloud, dims | unc | extra)
             n_points += len(cloud)
             per_level += np.bincount(level, minlength=4)[:4]
             if res is not None and len(cloud):
@@ -136,10 +142,7 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
                 keys_valid.append(distinct(keys[level > 0]))
                 keys_normal.append(distinct(keys[np.isfinite(unc["DVFNormalDistance"])]))
             n_normal += int(np.isfinite(unc["DVFNormalDistance"]).sum())
-    written = None
-    if gpkg:
-        progress("merge: GeoPackage", 0.99)
-        written = layers.write(out / "displacements.gpkg")
+        written = written.result() if written is not None else None
     union = lambda parts: len(distinct(np.concatenate(parts))) if parts else 0  # noqa: E731
     return {"source_points": n_points, "estimated_points": int(per_level[1:].sum()),
             "per_level": {str(k): int(per_level[k]) for k in (1, 2, 3)},
