@@ -92,7 +92,7 @@ def _peak_kib() -> int:
     for who in ("self", helper_pid()):
         try:
             lines = Path(f"/proc/{who}/status").read_text().splitlines()
-        except (OSError, TypeError):
+        except OSError:                  # no helper: /proc/None
             continue
         total += next((int(x.split()[1]) for x in lines if x.startswith("VmHWM:")), 0)
     return total or resource.getrusage(resource.RUSAGE_SELF).ru_maxrss

@@ -20,7 +20,11 @@ class Timer:
         try:
             yield
         finally:
-            self.stages[name] = self.stages.get(name, 0.0) + time.perf_counter() - t
+            self.add(name, time.perf_counter() - t)
+
+    def add(self, name: str, seconds: float) -> None:
+        """Add ``seconds`` measured elsewhere (a tile, a helper process) to ``name``."""
+        self.stages[name] = self.stages.get(name, 0.0) + seconds
 
     @property
     def total(self) -> float:

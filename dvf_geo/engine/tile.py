@@ -130,7 +130,7 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
         times.update(more[2])
     stats.update(level_stats)
     for name, seconds in times.items():
-        timer.stages[name] = timer.stages.get(name, 0.0) + seconds
+        timer.add(name, seconds)
     chosen_v = integrate_levels([r["valid"] for r in per_level], tuple(cfg.levels))
     nv = len(src.ds)
     # the chosen motion of every voxel and what supports it (the keys of a level's result)

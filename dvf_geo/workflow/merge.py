@@ -90,7 +90,7 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
     n_points, per_level = 0, np.zeros(4, np.int64)
     keys_all, keys_valid, keys_normal = [], [], []
     n_normal = 0
-    writer, written = None, None
+    writer, pending = None, None
     # the LAZ is renamed into place only if all went well; the GeoPackage is written in a
     # thread (GDAL releases the interpreter) while the last tile's LAZ part is written
     with ExitStack() as stack, ThreadPoolExecutor(1) as pool:
@@ -132,7 +132,7 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
                                                                 / core_points))))
                 if k == len(tasks) - 1:
                     progress("merge: GeoPackage", 0.99)
-                    written = pool.submit(layers.write, out / "displacements.gpkg")
+                    pending = pool.submit(layers.write, out / "displacements.gpkg")
             writer.write(cloud, dims | unc | extra)
             n_points += len(cloud)
             per_level += np.bincount(level, minlength=4)[:4]
@@ -142,7 +142,7 @@ def merge(tasks: list[TileTask], records: dict[int, dict], out: Path, max_points
                 keys_valid.append(distinct(keys[level > 0]))
                 keys_normal.append(distinct(keys[np.isfinite(unc["DVFNormalDistance"])]))
             n_normal += int(np.isfinite(unc["DVFNormalDistance"]).sum())
-        written = written.result() if written is not None else None
+        written = pending.result() if pending is not None else None
     union = lambda parts: len(distinct(np.concatenate(parts))) if parts else 0  # noqa: E731
     return {"source_points": n_points, "estimated_points": int(per_level[1:].sum()),
             "per_level": {str(k): int(per_level[k]) for k in (1, 2, 3)},

@@ -222,7 +222,7 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
         for rec in records.values():              # time per stage, summed over tiles
             for k, v in rec.get("timings_s", {}).items():
                 if k not in ("total", "read"):
-                    timer.stages[k] = timer.stages.get(k, 0.0) + v
+                    timer.add(k, v)
         progress("write", 0.9)
         with output_faults(out), staged_products(out, PRODUCTS) as stage:
             with timer.stage("write"):
