@@ -6,6 +6,7 @@ for descriptors and partition features, never for coordinates that carry the res
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,7 +21,7 @@ from .beside import Beside, helper
 from .coarse2d import Imagery, tile_image_matches
 from .coarse3d import PointMatches, feature_matches
 from .descriptors import make_descriptor
-from .epoch import TileMatches, prepare_epoch
+from .epoch import Epoch, TileMatches, prepare_epoch
 from .fine import apply
 from .integrate import integrate_levels, local_least, motion_key, select_locally
 from .levels import VOXEL_FIELDS, estimate_level, no_motions, sample_draws
@@ -53,7 +54,8 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
                   src_grey: np.ndarray | None = None, tgt_grey: np.ndarray | None = None,
                   timer: Timer | None = None, progress=silent, imagery: Imagery | None = None,
                   mode: str = "3d", origin: np.ndarray | None = None,
-                  core: np.ndarray | None = None) -> TileEstimate:
+                  core: np.ndarray | None = None, voxel: float | None = None,
+                  prepare: Callable[..., Epoch] = prepare_epoch) -> TileEstimate:
     """Estimate the displacement of every source point of a tile pair.
 
     Parameters
@@ -78,6 +80,13 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
         Indices of the source points whose motion is wanted (default: all); the others
         (a tile's context) still shape the partition, but only patches that reach a core
         point are estimated.
+    voxel
+        Voxel edge (m; default: the source's mean resolution times the voxel factor).
+        Given, the voxel grid starts at ``origin`` where no point of either epoch lies
+        below it: an epoch's voxels then do not depend on the other epoch.
+    prepare
+        Prepares each epoch (:func:`.epoch.prepare_epoch`, or a stand-in that returns
+        what it would, e.g. from a store of epochs prepared before).
     """
     timer = timer or Timer()
     helper()                                   # the helper starts while the tile is prepared
@@ -86,13 +95,17 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
     use2d = imagery is not None and mode in ("2d", "fusion")
     with timer.stage("resolution"):
         res = mean_resolution(s_local, RESOLUTION_SAMPLE, cfg.seed)
-    voxel = cfg.sampling.voxel_factor * res
-    grid0 = np.minimum(s_local.min(axis=0), t_local.min(axis=0))
+    if voxel is None:
+        voxel = cfg.sampling.voxel_factor * res
+        grid0 = np.minimum(s_local.min(axis=0), t_local.min(axis=0))
+    else:                  # at the origin, unless a point lies below it
+        voxel = float(voxel)
+        grid0 = np.minimum(np.minimum(s_local.min(axis=0), t_local.min(axis=0)), 0.0)
     descriptor = None if use2d and mode == "2d" else make_descriptor(cfg.descriptor)
     progress("partition and descriptors", 0.05)
     with timer.stage("partition_descriptors"):
-        src = prepare_epoch(s_local, src_grey, voxel, grid0, cfg, descriptor)
-        tgt = prepare_epoch(t_local, tgt_grey, voxel, grid0, cfg, descriptor)
+        src = prepare(s_local, src_grey, voxel, grid0, cfg, descriptor)
+        tgt = prepare(t_local, tgt_grey, voxel, grid0, cfg, descriptor)
     progress("point matches", 0.4)
     with timer.stage("point_matches"):
         i, j, c = feature_matches(src.ds.xyz[src.kp], src.feat, tgt.ds.xyz[tgt.kp], tgt.feat,

@@ -30,7 +30,7 @@ from .epochs import load_epochs, open_epochs
 from .memory import parse_size, plan_memory, tile_bytes
 from .merge import GPKG_COLUMNS, merge
 from .records import versions
-from .tasks import ImageFolders, fingerprint, plan
+from .tasks import Frame, ImageFolders, fingerprint, plan
 
 PRODUCTS = ("displacements.laz", "displacements.gpkg", "run.json", "displacements.copc.laz")
 #: Disk space per source point of the tile results and products (measured: 145 B of tile
@@ -118,7 +118,8 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
         progress=silent, log=print, source_images=None, source_cameras=None,
         target_images=None, target_cameras=None, workers: int | None = None,
         scheduler: str | None = None, worker_memory: str = "auto", copc: bool = False,
-        memory: str = "auto", gpkg: bool = True) -> dict:
+        memory: str = "auto", gpkg: bool = True, frame: Frame | None = None,
+        prepared: str | os.PathLike | None = None) -> dict:
     """Estimate the displacement field from ``source`` to ``target`` into ``out``.
 
     Parameters
@@ -153,6 +154,9 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
     gpkg
         Write ``displacements.gpkg`` (False: a series' pairs, whose fields only the series
         reads).
+    frame, prepared
+        A voxel grid shared with other runs, and a folder that keeps the epochs prepared
+        on it (:mod:`.prepared`): a series' pairs prepare each epoch once.
 
     Returns
     -------
@@ -179,12 +183,13 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
         if overwrite:
             shutil.rmtree(work, ignore_errors=True)
         work.mkdir(parents=True, exist_ok=True)
-        fp = fingerprint(src, tgt, cfg, mode, imagery)
+        fp = fingerprint(src, tgt, cfg, mode, imagery, frame)
         progress("tiling", 0.01)
         with timer.stage("tiling"):
             images = ImageFolders(**{k: str(v) for k, v in folders.items()}) \
                 if imagery is not None else None
-            tasks, context = plan(src, tgt, cfg, mode, images, work, fp)
+            tasks, context = plan(src, tgt, cfg, mode, images, work, fp, frame,
+                                  None if prepared is None else str(prepared))
             pixels = max((c.width * c.height for s in (imagery.source, imagery.target)
                           for c in s.model.cameras.values()), default=0) if imagery else 0
             here = workers is None and scheduler is None     # tiles in this process
@@ -249,6 +254,7 @@ def run(source: str | os.PathLike, target: str | os.PathLike, out: str | os.Path
                 "normal_coverage": counts["normal_coverage"],
                 "tiles": tiles,
                 "gpkg": _gpkg_record(layers) if layers else None,
+                "frame": frame.to_dict() if frame is not None else None,
             }
             write_json(stage / "run.json", info)
         progress("done", 1.0)

@@ -40,12 +40,15 @@ from ..products.evaluate import match_points
 from ..products.series import SeriesField, write_series_gpkg, write_series_laz
 from ..products.series_report import write_series_report
 from ..progress import silent
+from ..resolution import RESOLUTION_SAMPLE, mean_resolution
 from ..timing import Timer
 from .memory import check_series_memory, parse_size
 from .records import versions
 from .run import PRODUCTS as PAIR_PRODUCTS
+from .prepared import keep_only
 from .run import run
 from .series_inputs import Epoch, Series
+from .tasks import Frame
 from .trajectories import (
     adjust,
     estimate_components,
@@ -57,6 +60,8 @@ from .trajectories import (
 )
 
 PRODUCTS = ("series.laz", "series.gpkg", "report.html", "series.json")
+#: Where a series keeps its epochs prepared on its frame (:mod:`.prepared`).
+PREPARED = ".prepared"
 #: A consecutive pair's field is looked up within this many of its epoch's mean resolutions.
 LOOKUP_RESOLUTIONS = 2.0
 
@@ -75,9 +80,10 @@ def _stamp(path: Path | None) -> list:
                           if f.is_file()]
 
 
-def _pair_key(a: Epoch, b: Epoch, cfg: RunConfig) -> str:
+def _pair_key(a: Epoch, b: Epoch, cfg: RunConfig, frame: Frame) -> str:
     parts = [_stamp(e.file) + _stamp(e.images) + _stamp(e.cameras) for e in (a, b)]
-    text = json.dumps([parts, cfg.to_dict(), __version__], sort_keys=True, default=str)
+    text = json.dumps([parts, cfg.to_dict(), frame.to_dict(), __version__], sort_keys=True,
+                      default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -90,14 +96,27 @@ def _pair_config(a: Epoch, b: Epoch, cfg: RunConfig, log) -> tuple[RunConfig, bo
     return cfg, images
 
 
-def run_pair(epochs: tuple[Epoch, ...], a: int, b: int, out: Path, cfg: RunConfig, log,
-             progress, **execution) -> dict:
-    """Run the pair (a, b) into ``out/pairs/E{a}-E{b}``, or reuse it where it finished with
-    the same inputs, configuration and dvf-geo version; its record."""
+def series_frame(reference: np.ndarray, cfg: RunConfig) -> Frame:
+    """The voxel grid of all pairs of a series, from the reference epoch's points alone (so
+    epochs appended or left out keep it): its voxel edge from their mean resolution, its
+    corner the maximum displacement below them (a point that lies below it takes its
+    pair's tiles off the shared grid, correct but prepared anew)."""
+    lo = reference.min(axis=0) if len(reference) else np.zeros(3)
+    res = mean_resolution(reference - lo, RESOLUTION_SAMPLE, cfg.seed) \
+        if len(reference) > 1 else 1.0
+    return Frame(tuple(float(x) for x in np.floor(lo - cfg.margin)),
+                 cfg.sampling.voxel_factor * res)
+
+
+def run_pair(epochs: tuple[Epoch, ...], a: int, b: int, out: Path, cfg: RunConfig,
+             frame: Frame, log, progress, **execution) -> dict:
+    """Run the pair (a, b) into ``out/pairs/E{a}-E{b}`` on the series' ``frame`` (its
+    epochs prepared once, in ``out/.prepared``), or reuse it where it finished with the
+    same inputs, configuration, frame and dvf-geo version; its record."""
     ea, eb = epochs[a], epochs[b]
     pcfg, images = _pair_config(ea, eb, cfg, log)
     folder = out / "pairs" / pair_name(a, b)
-    key = _pair_key(ea, eb, pcfg)
+    key = _pair_key(ea, eb, pcfg, frame)
     key_file = folder / "pair.json"
     done = (folder / "run.json").is_file()
     try:
@@ -118,9 +137,21 @@ def run_pair(epochs: tuple[Epoch, ...], a: int, b: int, out: Path, cfg: RunConfi
     img = {} if not images else {"source_images": ea.images, "source_cameras": ea.cameras,
                                  "target_images": eb.images, "target_cameras": eb.cameras}
     info = run(ea.file, eb.file, folder, pcfg, overwrite=done and not same,
-               progress=progress, log=log, gpkg=False, **img, **execution)
+               progress=progress, log=log, gpkg=False, frame=frame,
+               prepared=out / PREPARED, **img, **execution)
     return rec | {"status": "computed", "total_s": info["timings_s"]["total"],
                   "mean_resolution_m": info["mean_resolution_m"], "mode": info["mode"]}
+
+
+def _keep_prepared(out: Path, last: dict) -> None:
+    """Keep of the prepared epochs those of the last direct pair (``last``: its record):
+    the pairs of an epoch appended next start from the reference epoch and the last."""
+    try:
+        info = json.loads((out / last["folder"] / "run.json").read_text())
+    except (OSError, ValueError):
+        return                                        # not known: keep them all
+    keep_only(out / PREPARED, {name for t in info.get("tiles", [])
+                               for name in t.get("prepared_epochs", {}).get("used", [])})
 
 
 def _log_stderr(message: str) -> None:
@@ -129,8 +160,8 @@ def _log_stderr(message: str) -> None:
 
 
 def run_pairs(order: list[tuple[int, int]], epochs: tuple[Epoch, ...], out: Path,
-              cfg: RunConfig, log, progress, workers: int | None, scheduler: str | None,
-              worker_memory: str, memory: str) -> tuple[dict, dict]:
+              cfg: RunConfig, frame: Frame, log, progress, workers: int | None,
+              scheduler: str | None, worker_memory: str, memory: str) -> tuple[dict, dict]:
     """Run (or reuse) every pair: in this process, one after another (each pair's tiles
     in this process), or as Dask tasks on a local cluster of ``workers`` processes or on
     ``scheduler`` (each pair's tiles then run in its worker). Their records and how."""
@@ -139,7 +170,8 @@ def run_pairs(order: list[tuple[int, int]], epochs: tuple[Epoch, ...], out: Path
         for k, (a, b) in enumerate(order):
             sub = (lambda s, f, k=k, a=a, b=b: progress(f"pair {pair_name(a, b)}: {s}",
                                                         0.9 * (k + f) / len(order)))
-            records[(a, b)] = run_pair(epochs, a, b, out, cfg, log, sub, workers=workers,
+            records[(a, b)] = run_pair(epochs, a, b, out, cfg, frame, log, sub,
+                                       workers=workers,
                                        scheduler=scheduler, worker_memory=worker_memory,
                                        memory=memory)
         return records, {"executor": "local", "pairs_in_parallel": 1}
@@ -156,7 +188,7 @@ def run_pairs(order: list[tuple[int, int]], epochs: tuple[Epoch, ...], out: Path
     try:
         n = len(client.scheduler_info()["workers"])
         share = str(limit) if limit else "auto"
-        futures = {client.submit(run_pair, epochs, a, b, out, cfg, _log_stderr, silent,
+        futures = {client.submit(run_pair, epochs, a, b, out, cfg, frame, _log_stderr, silent,
                                  memory=share, key=f"dvfgeo-pair-{pair_name(a, b)}",
                                  pure=False): (a, b) for a, b in order}
         records = {}
@@ -316,12 +348,15 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
                 Path(out, p).unlink(missing_ok=True)
         out = prepare_out_dir(out, PRODUCTS, overwrite, keep=True)
         order = [(0, 1)] + [p for i in range(2, n + 1) for p in ((0, i), (i - 1, i))]
+        with timer.stage("read"):
+            cloud = read_points(epochs[0].file)
+            frame = series_frame(cloud.xyz, cfg)
         with timer.stage("pairs"):
-            records, execution = run_pairs(order, epochs, out, cfg, log, progress, workers,
-                                           scheduler, worker_memory, memory)
+            records, execution = run_pairs(order, epochs, out, cfg, frame, log, progress,
+                                           workers, scheduler, worker_memory, memory)
+            _keep_prepared(out, records[(0, n)])
         progress("adjust", 0.9)
         with timer.stage("read_pairs"):
-            cloud = read_points(epochs[0].file)
             pairs, d, cov, normal, direct, fallback, reached = observations(
                 out, records, cloud.xyz, n)
         times = spec.times()

@@ -27,6 +27,7 @@ from ..engine.uncertainty import round_trip
 from ..io import PointCloud
 from ..io.stream import EpochFile
 from ..timing import Timer
+from .prepared import PreparedEpochs
 from .tiling import CountGrid, Tile, context_points, plan_from_counts
 
 #: The per-point results of a tile.
@@ -55,6 +56,27 @@ class ImageFolders:
 
 
 @dataclass(frozen=True)
+class Frame:
+    """A voxel grid that several runs share (a series' pairs), so that an epoch's voxels,
+    partition and descriptors are the same in each: the lowest corner of every epoch and
+    the voxel edge (m)."""
+
+    origin: tuple[float, float, float]
+    voxel: float
+
+    def at(self, tile: Tile, margin: float) -> np.ndarray:
+        """A tile's grid origin: the frame's, raised in the tile's plane axes to the corner
+        of its context (the core grown by ``margin``), which no point of it lies below."""
+        o = np.array(self.origin, np.float64)
+        for k, ax in enumerate(tile.axes):
+            o[ax] = max(o[ax], tile.lo[k] - margin)
+        return o
+
+    def to_dict(self) -> dict:
+        return {"origin": list(self.origin), "voxel": self.voxel}
+
+
+@dataclass(frozen=True)
 class TileTask:
     """Everything one tile pair needs; picklable, so it runs in any worker process."""
 
@@ -66,6 +88,8 @@ class TileTask:
     images: ImageFolders | None
     work: str
     fingerprint: str
+    frame: Frame | None = None
+    prepared: str | None = None     # a folder of epochs prepared before (.prepared)
 
     @property
     def result(self) -> Path:
@@ -91,9 +115,12 @@ def read_core(task: TileTask, margin: float | None = None) -> tuple[PointCloud, 
 
 
 def fingerprint(source: EpochFile, target: EpochFile, cfg: RunConfig, mode: str,
-                imagery: Imagery | None) -> str:
-    """A digest of the inputs (files, their size and time) and the configuration."""
+                imagery: Imagery | None, frame: Frame | None = None) -> str:
+    """A digest of the inputs (files, their size and time), the configuration and the
+    frame."""
     h = hashlib.sha256(json.dumps(cfg.to_dict(), sort_keys=True, default=str).encode())
+    if frame is not None:
+        h.update(json.dumps(frame.to_dict()).encode())
     h.update(mode.encode())
     if imagery is not None:
         for images in (imagery.source, imagery.target):
@@ -107,8 +134,8 @@ def fingerprint(source: EpochFile, target: EpochFile, cfg: RunConfig, mode: str,
 
 
 def plan(source: EpochFile, target: EpochFile, cfg: RunConfig, mode: str,
-         images: ImageFolders | None, work: Path,
-         fp: str) -> tuple[list[TileTask], list[tuple[int, int]]]:
+         images: ImageFolders | None, work: Path, fp: str, frame: Frame | None = None,
+         prepared: str | None = None) -> tuple[list[TileTask], list[tuple[int, int]]]:
     """The tile tasks of a run (one counting pass over each epoch) and an upper bound of
     each one's context points (source, target)."""
     lo, hi = np.minimum(source.lo, target.lo), np.maximum(source.hi, target.hi)
@@ -117,8 +144,8 @@ def plan(source: EpochFile, target: EpochFile, cfg: RunConfig, mode: str,
     tiles = plan_from_counts(grid, *counts, cfg.tiling.max_points_per_tile)
     context = list(zip(context_points(grid, counts[0], tiles, cfg.source_margin),
                        context_points(grid, counts[1], tiles, cfg.margin)))
-    return [TileTask(t, source, target, cfg, mode, images, str(work), fp) for t in tiles], \
-        context
+    return [TileTask(t, source, target, cfg, mode, images, str(work), fp, frame, prepared)
+            for t in tiles], context
 
 
 # ------------------------------------------------------------------ one task
@@ -165,9 +192,12 @@ def run_task(task: TileTask, progress=None) -> dict:
                 "reason": f"too few points (source {len(src)}, target {len(tgt)})"}
     data: dict = {}
     if rec["status"] == "done":
+        framed = _framed(task)
         est = estimate_tile(src.xyz, tgt.xyz, task.cfg, src.grey, tgt.grey, timer,
                             progress or (lambda s, f: None), _imagery(task), task.mode,
-                            core=core)
+                            core=core, **framed)
+        if "prepare" in framed:
+            rec["prepared_epochs"] = framed["prepare"].record()
         data = {f: getattr(est, f)[core] for f in FIELDS}
         if task.cfg.check == "backward":
             with timer.stage("backward_check"):
@@ -177,6 +207,17 @@ def run_task(task: TileTask, progress=None) -> dict:
     rec["timings_s"] = timer.to_dict()
     store_result(task, data, rec, src.xyz[core])
     return rec
+
+
+def _framed(task: TileTask) -> dict:
+    """estimate_tile's frame arguments of a task (none: the tile's own frame)."""
+    kw: dict = {}
+    if task.frame is not None:
+        margin = max(task.cfg.margin, task.cfg.source_margin)
+        kw |= {"origin": task.frame.at(task.tile, margin), "voxel": task.frame.voxel}
+    if task.prepared is not None:
+        kw["prepare"] = PreparedEpochs(task.prepared)
+    return kw
 
 
 def store_result(task: TileTask, data: dict, rec: dict, core_xyz: np.ndarray) -> None:

@@ -144,7 +144,7 @@ def local_factor(xyz: np.ndarray, traj: Trajectories, k: int = LOCAL_TESTS) -> n
     tested = traj.dof > 0
     if tested.sum() < k:
         return np.ones(len(xyz))
-    ratio = traj.chi2[tested] / chi2.ppf(0.95, traj.dof[tested])
+    ratio = traj.chi2[tested] / chi2_quantile(0.95, traj.dof[tested])
     origin = xyz.min(axis=0)
     tree = cKDTree(xyz[tested] - origin)
     rng = np.random.default_rng(0)
@@ -165,9 +165,17 @@ def scale(traj: Trajectories, f: np.ndarray) -> Trajectories:
     return traj
 
 
+def chi2_quantile(q: float, dof: np.ndarray) -> np.ndarray:
+    """``chi2.ppf(q, dof)`` of integer degrees of freedom (at least 1), looked up in a table
+    of them: the same values, without one evaluation per point."""
+    dof = np.asarray(dof, np.int64)
+    table = chi2.ppf(q, np.arange(1, int(dof.max(initial=1)) + 1))
+    return table[dof - 1]
+
+
 def fails(stat: np.ndarray, dof: np.ndarray) -> np.ndarray:
     """Whether χ² statistics exceed their 95 % quantile (False at 0 degrees of freedom)."""
-    return (dof > 0) & (stat > chi2.ppf(0.95, np.maximum(dof, 1)))
+    return (dof > 0) & (stat > chi2_quantile(0.95, np.maximum(dof, 1)))
 
 
 def _whiten(d: np.ndarray, cov: np.ndarray):
@@ -424,8 +432,8 @@ def estimate_components(d: np.ndarray, cov: np.ndarray, pairs: list[tuple[int, i
         t, k = o["chi2"][ok], o["dof"][ok]
         s2 = _median_factor(t, k)
         ll = -0.5 * np.sum(k * np.log(s2) + o["logdet"][ok]
-                           + np.minimum(t / s2, chi2.ppf(0.99, k)))
+                           + np.minimum(t / s2, chi2_quantile(0.99, k)))
         if ll > best[0]:
             best = (ll, float(rho), (t, k))
     t, k = best[2]
-    return best[1], float(np.quantile(t / chi2.ppf(0.95, k), 0.95))
+    return best[1], float(np.quantile(t / chi2_quantile(0.95, k), 0.95))

@@ -19,8 +19,10 @@ from dvf_geo.products.compare import compare
 from dvf_geo.products.compare_series import epoch_field
 from dvf_geo.products.laz import read_dvf
 from dvf_geo.simulate import Preset, simulate
-from dvf_geo.workflow.series import series
+from dvf_geo.workflow.run import run
+from dvf_geo.workflow.series import PREPARED, series
 from dvf_geo.workflow.series_inputs import read_manifest, series_from_args
+from dvf_geo.workflow.tasks import Frame
 
 N_EPOCHS = 4
 
@@ -106,6 +108,28 @@ def test_resume_recomputes_nothing_finished(done, scene, tmp_path):
     short = series_from_args([str(scene / f"epochs/E{k}.laz") for k in range(3)], None)
     info3 = series(short, copy, overwrite=True, log=lambda m: None)
     assert info3["pairs_computed"] == 0 and info3["time_unit"] == "epoch step"
+
+
+def test_each_epoch_is_prepared_once_as_it_would_be_alone(done, scene, tmp_path):
+    out, info = done
+    recs = {p["name"]: json.loads((out / p["folder"] / "run.json").read_text())
+            for p in info["pairs"]}
+    prepared = [t["prepared_epochs"] for r in recs.values() for t in r["tiles"]]
+    assert sum(p["misses"] for p in prepared) == N_EPOCHS
+    assert sum(p["hits"] for p in prepared) == 2 * len(recs) - N_EPOCHS
+    # kept: what the next epoch's pairs start from (the reference and the last epoch)
+    kept = {f.name for f in (out / PREPARED).glob("*.npz")}
+    assert kept == set(recs["E0-E3"]["tiles"][0]["prepared_epochs"]["used"])
+    assert len(kept) == 2
+    # the pair on the same frame without the store: the same field
+    f = recs["E2-E3"]["frame"]
+    run(scene / "epochs/E2.laz", scene / "epochs/E3.laz", tmp_path / "p",
+        frame=Frame(tuple(f["origin"]), f["voxel"]), gpkg=False, log=lambda m: None)
+    a = read_points(out / "pairs/E2-E3/displacements.laz")
+    b = read_points(tmp_path / "p/displacements.laz")
+    assert set(a.dims) == set(b.dims)
+    for k in a.dims:
+        np.testing.assert_array_equal(a.dims[k], b.dims[k], err_msg=k)
 
 
 def test_pairs_are_read_back_through_a_cache_that_follows_the_file(done, tmp_path):
