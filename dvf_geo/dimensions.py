@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .parallel import by_rows
+
 #: Dimension names and descriptions fixed by the interface contract.
 DVF_DESCRIPTIONS = {
     "DisplacementX": "displacement east/x (m)",
@@ -94,7 +96,7 @@ def largest_sigma(dims: dict[str, np.ndarray]) -> np.ndarray:
     cov = full_covariance(np.column_stack([dims[n] for n in COVARIANCE_NAMES]))
     out = np.full(len(cov), np.nan)
     ok = np.isfinite(cov).all(axis=(1, 2))
-    out[ok] = np.sqrt(np.maximum(np.linalg.eigvalsh(cov[ok])[:, -1], 0.0))
+    out[ok] = np.sqrt(np.maximum(by_rows(np.linalg.eigvalsh, cov[ok])[:, -1], 0.0))
     return out
 
 
@@ -150,7 +152,7 @@ def uncertainty_dimensions(displacement: np.ndarray, cov6: np.ndarray, normal: n
     d = np.asarray(displacement, np.float64)
     cov6 = np.where(np.isfinite(d).all(axis=1)[:, None], cov6, np.nan)
     cov = full_covariance(cov6) + reg2 * np.eye(3)
-    rank, lod, sig = significance(d, cov)
+    rank, lod, sig = by_rows(significance, d, cov)      # on two threads where free
     out = dict(zip(COVARIANCE_NAMES, packed_covariance(cov).T))
     nd = np.asarray(normal_distance, np.float64)
     nlod = 1.96 * np.sqrt(np.asarray(normal_variance, np.float64) + reg2)

@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "dvf_geo"
-BASE = {"errors", "config", "atomic", "progress", "timing", "resolution", "dimensions"}
+BASE = {"errors", "config", "atomic", "progress", "timing", "resolution", "dimensions",
+        "parallel"}
 
 #: What each part of the package may import besides the base layer and itself.
 ALLOWED = {

@@ -25,6 +25,9 @@ import threading
 from contextlib import contextmanager
 from typing import Callable
 
+from ..parallel import cores as _cores
+from ..parallel import in_dask_worker as _in_dask_worker
+
 _BOOT = ("import pickle, sys; sys.path[:] = pickle.load(sys.stdin.buffer); "
          "from dvf_geo.engine.beside import _serve; _serve()")
 #: The interpreter can start the helper (not an application embedding Python).
@@ -51,24 +54,6 @@ def allowed(on: bool):
         yield
     finally:
         enable(before)
-
-
-def _cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:          # not on Linux
-        return os.cpu_count() or 1
-
-
-def _in_dask_worker() -> bool:
-    if "distributed" not in sys.modules:
-        return False
-    from distributed import get_worker
-    try:
-        get_worker()
-    except ValueError:
-        return False
-    return True
 
 
 class _Helper:

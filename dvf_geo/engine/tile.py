@@ -8,12 +8,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ..config import RunConfig
 from ..dimensions import DETERMINED_LIMIT, FREE_VARIANCE, packed_covariance
+from ..parallel import by_rows
 from ..progress import silent
 from ..resolution import RESOLUTION_SAMPLE, mean_resolution
 from ..timing import Timer
@@ -287,18 +289,19 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
     held = (anchors[0], anchors[1], keys[len(chosen_v):]) if anchors else None
     mc = MotionCovariance(src.ds.xyz, src.neighbours, motion, vox["R"], vox["t"], tree,
                           tgt.ds.xyz, tgt.normals, cfg.fine.inlier_factor * v, held)
-    full = mc.at(pv, s_local, vox["R"][pv], vox["t"][pv])
+    # per point (row by row: on two threads where two cores are free)
+    full = by_rows(mc.at, pv, s_local, vox["R"][pv], vox["t"][pv])
     if levels:
-        full += disagreement(s_local, s_local + disp, pv, levels)
+        full += by_rows(partial(disagreement, motions=levels), s_local, s_local + disp, pv)
     has = np.isfinite(disp).all(axis=1)
     scatter = np.zeros((len(chosen_v), 3, 3))
     est_v = np.flatnonzero(chosen_v > 0)
-    scatter[est_v] = local_scatter(src.normals, src.neighbours, est_v)
+    scatter[est_v] = by_rows(partial(local_scatter, src.normals, src.neighbours), est_v)
     scatter[vox["anchored"] & (chosen_v > 0)] = np.eye(3)    # the images fix the rest
     sd = np.where(mc.group >= 0, mc.residual_sd[np.maximum(mc.group, 0)], np.nan)
     # the fit alone speaks for the normal component (of the vector and of a least
     # translation); a direction that the neighbourhood leaves free is free for the vector
-    fit = calibrated(full, scatter[pv], sd[pv], disp)
+    fit = by_rows(calibrated, full, scatter[pv], sd[pv], disp)
     normal = src.normals[pv]
     nvar = np.full(len(pv), np.nan)
     nvar[has] = np.einsum("ni,nij,nj->n", normal[has], fit[has], normal[has])
