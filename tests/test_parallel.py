@@ -27,3 +27,33 @@ def test_rows_split_over_threads_give_one_calls_result(monkeypatch):
     calls = []
     parallel.by_rows(lambda x: calls.append(len(x)) or x, a)
     assert calls == [len(a)]
+
+
+def test_planes_and_cylinders_split_over_threads_are_unchanged(monkeypatch):
+    """The engine's row-wise users (the local planes, the cylinders' sides) give on two
+    threads what they give on one."""
+    from scipy.spatial import cKDTree
+
+    from dvf_geo.engine.normal_distance import cylinder_distance
+    from dvf_geo.engine.partition import local_planes
+
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(0, 10, size=(3000, 2))
+    src = np.column_stack([xy, 0.1 * np.sin(xy[:, 0]) + rng.normal(0, 0.005, 3000)])
+    tgt = src + [0.0, 0.0, 0.05] + rng.normal(0, 0.005, src.shape)
+    which = np.arange(0, 3000, 3)
+
+    def both():
+        mean, normal = local_planes(src, 12)
+        tn = local_planes(tgt, 12)[1]
+        return (mean, normal) + cylinder_distance(src, normal, which, cKDTree(src),
+                                                  cKDTree(tgt), tgt, tn, 0.2, 1.0)
+
+    monkeypatch.setattr(parallel, "cores", lambda: 1)
+    one = both()
+    monkeypatch.setattr(parallel, "cores", lambda: 2)
+    monkeypatch.setattr(parallel, "MIN_ROWS", 100)
+    two = both()
+    assert np.isfinite(one[2]).mean() > 0.9
+    for x, y in zip(one, two, strict=True):
+        np.testing.assert_array_equal(x, y)

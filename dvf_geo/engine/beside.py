@@ -160,7 +160,8 @@ class Beside:
 
 
 def _serve() -> None:
-    """The helper's loop: calls in, results (or the exception) out, until its input ends."""
+    """The helper's loop: calls in, results (or the exception) out, until its input ends
+    or its caller is gone."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the caller's Ctrl-C is the caller's
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
     sys.stdout = sys.stderr                     # nothing else may write to the pipe
@@ -173,5 +174,8 @@ def _serve() -> None:
             answer = (True, fn(*args))
         except Exception as exc:           # noqa: BLE001 - raised again in the caller
             answer = (False, exc)
-        pickle.dump(answer, stdout, protocol=pickle.HIGHEST_PROTOCOL)
-        stdout.flush()
+        try:
+            pickle.dump(answer, stdout, protocol=pickle.HIGHEST_PROTOCOL)
+            stdout.flush()
+        except BrokenPipeError:             # the caller is gone (killed): nothing to say,
+            os._exit(0)                     # nor a buffer to flush at exit

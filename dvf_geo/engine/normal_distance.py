@@ -11,9 +11,12 @@ own normal component answers instead wherever the vector fixes it (``tile``).
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..parallel import by_rows
 from .partition import local_planes
 from .sampling import voxel_downsample
 
@@ -92,8 +95,9 @@ def _along_axis(x: np.ndarray, axes: np.ndarray, tree: cKDTree, pts: np.ndarray,
     order = np.argsort(np.abs(shifts), kind="stable")
     shifts = shifts[order]
     m = len(x)
-    side = _cylinder_side(np.tile(x, (len(shifts), 1)), np.tile(axes, (len(shifts), 1, 1)),
-                          np.repeat(shifts, m), tree, pts, r, h, reach)
+    side = by_rows(partial(_cylinder_side, tree=tree, pts=pts, r=r, h=h, limit=reach),
+                   np.tile(x, (len(shifts), 1)), np.tile(axes, (len(shifts), 1, 1)),
+                   np.repeat(shifts, m))
     # the first cylinder that holds enough; where none does, the first (too few: no answer)
     first = np.argmax(side[2].reshape(len(shifts), m) >= _MIN_CYLINDER_VOXELS, axis=0)
     pick = first * m + np.arange(m)
@@ -134,8 +138,10 @@ def cylinder_distance(xyz: np.ndarray, normals: np.ndarray, which: np.ndarray,
     s0 = np.clip(s0, -reach, reach)
     r, h = CYLINDER_RADIUS * voxel, CYLINDER_HALF_LENGTH * voxel
     axes = _cylinder_axes(n)
-    source = _cylinder_side(x, axes, np.zeros(len(x)), src_tree, xyz, r, h)
-    target = _cylinder_side(x, axes, s0, tree, tgt, r, h)
+    # row by row: on two threads where two cores are free
+    source = by_rows(partial(_cylinder_side, tree=src_tree, pts=xyz, r=r, h=h), x, axes,
+                     np.zeros(len(x)))
+    target = by_rows(partial(_cylinder_side, tree=tree, pts=tgt, r=r, h=h), x, axes, s0)
     if not widen:                 # the last try: the first target surface along the axis
         lost = np.flatnonzero(reached & (target[2] < _MIN_CYLINDER_VOXELS))
         if len(lost):

@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import ctypes
 from contextlib import contextmanager
+from functools import partial
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ..config import PartitionConfig
+from ..parallel import by_rows
 from .groups import heavy_labels
 
 
@@ -73,10 +75,15 @@ def local_planes(xyz: np.ndarray, k: int, support: np.ndarray | None = None,
     k = int(min(k, len(support)))
     tree = cKDTree(support) if tree is None else tree
     _, idx = tree.query(xyz, k=k, workers=-1)
-    idx = idx.reshape(len(xyz), k)
-    mean, normal = np.empty((len(xyz), 3)), np.empty((len(xyz), 3))
+    return by_rows(partial(_planes, support), idx.reshape(len(xyz), k))
+
+
+def _planes(support: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The centre and +z unit normal of the plane of each row of ``support[idx]``."""
+    k = idx.shape[1]
+    mean, normal = np.empty((len(idx), 3)), np.empty((len(idx), 3))
     step = max(1, 2_000_000 // k)
-    for s in range(0, len(xyz), step):             # chunks bound the (n, k, 3) memory
+    for s in range(0, len(idx), step):             # chunks bound the (n, k, 3) memory
         nb = support[idx[s:s + step]]
         mean[s:s + step] = nb.mean(axis=1)
         c = nb - mean[s:s + step, None, :]

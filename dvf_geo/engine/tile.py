@@ -311,12 +311,12 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
         n /= np.linalg.norm(n, axis=1, keepdims=True)      # exactly: I - n nᵀ stays PSD
         # a slip along what the fit leaves free reaches the point's normal where the point
         # tilts from the patch; no slip is larger than the maximum displacement
-        lam, U = np.linalg.eigh(fit[degenerate])
+        lam, U = by_rows(np.linalg.eigh, fit[degenerate])
         var = np.einsum("nk,nk->n", np.minimum(lam, cfg.max_displacement ** 2),
                         np.einsum("ni,nik->nk", n, U) ** 2)
     loose = np.flatnonzero(mc.loose.any(axis=(1, 2))[pv])
-    fit[loose] = calibrated(full[loose] + mc.free_at(pv[loose]), scatter[pv[loose]],
-                            sd[pv[loose]], disp[loose])
+    fit[loose] = by_rows(calibrated, full[loose] + mc.free_at(pv[loose]), scatter[pv[loose]],
+                         sd[pv[loose]], disp[loose])
     full = fit
     if least:
         # a least translation is a distance along the point's normal, and only that: it
@@ -330,7 +330,7 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
     # a vector that determines no direction at all is no vector (contracts.md: rank 0)
     some = np.flatnonzero(has & (np.diagonal(full, axis1=1, axis2=2).min(axis=1)
                                  >= DETERMINED_LIMIT))
-    none = some[np.linalg.eigvalsh(full[some])[:, 0] >= DETERMINED_LIMIT]
+    none = some[by_rows(np.linalg.eigvalsh, full[some])[:, 0] >= DETERMINED_LIMIT]
     disp[none], full[none] = np.nan, np.nan
     has[none] = False
     cov = packed_covariance(full)

@@ -228,11 +228,14 @@ def _whitened(d, cov, pairs: list[tuple[int, int]], n: int) -> _Chunk:
     """One chunk's :class:`_Chunk`."""
     N, m = d.shape[:2]
     y, V, inv, det = _whiten(d, cov)
-    # whitened design: row (p, j) = inv_pj v_pjᵀ Σ_k B_pk x_k
-    A = np.einsum("nmij,nmj,mk->nmjki", V, inv, _design(pairs, n)).reshape(N, 3 * m, 3 * n)
-    # in each pair's eigenbasis the cross-correlation of pairs p, q is s s ρ/2 V_pᵀV_q
-    R1 = np.einsum("nmia,nqib,mq->nmaqb", V, V, _sharing(pairs) / 2,
-                   optimize=True).reshape(N, 3 * m, 3 * m)
+    # whitened design: row (p, j) = inv_pj v_pjᵀ Σ_k B_pk x_k (an outer product)
+    Vt = (V * inv[:, :, None, :]).transpose(0, 1, 3, 2)           # (N, m, j, i)
+    A = (Vt[:, :, :, None, :] * _design(pairs, n)[None, :, None, :, None]).reshape(
+        N, 3 * m, 3 * n)
+    # in each pair's eigenbasis the cross-correlation of pairs p, q is s s ρ/2 V_pᵀV_q:
+    # all of them at once as WᵀW, W the (3, 3m) eigenvectors side by side
+    W = V.transpose(0, 2, 1, 3).reshape(N, 3, 3 * m)
+    R1 = (W.transpose(0, 2, 1) @ W) * np.kron(_sharing(pairs) / 2, np.ones((3, 3)))
     detv = det.reshape(N, 3 * m)
     R1 *= detv[:, :, None] & detv[:, None, :]
     R1[:, np.arange(3 * m), np.arange(3 * m)] = 0.0
@@ -281,15 +284,28 @@ def _solve(normal: np.ndarray, rhs: np.ndarray):
     return sol, cov, rank, logdet
 
 
-def _fit(At: np.ndarray, yt: np.ndarray, H: np.ndarray | None):
-    """GLS fit of whitened design ``At`` (N, M, U) times ``H`` (U, k) to ``yt``: solution,
-    covariance, residual χ², the number of determined parameters and the log-determinant
-    of the normal matrix over them."""
-    A = At if H is None else At @ H
+def _normal_equations(A: np.ndarray, y: np.ndarray, R: np.ndarray):
+    """AᵀR⁻¹A, AᵀR⁻¹y and yᵀR⁻¹y of the batched GLS problems with design ``A`` (N, M, U),
+    values ``y`` (N, M) and correlation ``R`` (N, M, M) (one LU solve per point: faster
+    than whitening by its Cholesky factor, which numpy can only solve as a general system)."""
+    Z = np.linalg.solve(R, np.concatenate([A, y[..., None]], axis=-1))
     At = A.transpose(0, 2, 1)
-    sol, cov, rank, logdet = _solve(At @ A, (At @ yt[..., None])[..., 0])
-    res = yt - (A @ sol[..., None])[..., 0]
-    return sol, cov, np.einsum("nm,nm->n", res, res), rank, logdet
+    normal = At @ Z[..., :-1]
+    return ((normal + normal.transpose(0, 2, 1)) / 2, (At @ Z[..., -1:])[..., 0],
+            np.einsum("nm,nm->n", y, Z[..., -1]))
+
+
+def _fit(normal: np.ndarray, rhs: np.ndarray, yy: np.ndarray, H: np.ndarray | None = None):
+    """GLS fit from the normal equations (:func:`_normal_equations`) of the parameters
+    ``H`` (U, k) maps to the design's (all of them where None): solution, covariance,
+    residual χ², the number of determined parameters and the log-determinant of the normal
+    matrix over them."""
+    if H is not None:
+        normal, rhs = H.T @ normal @ H, rhs @ H
+    sol, cov, rank, logdet = _solve(normal, rhs)
+    t2 = yy - 2 * np.einsum("nu,nu->n", sol, rhs) \
+        + np.einsum("nu,nuv,nv->n", sol, normal, sol)
+    return sol, cov, np.maximum(t2, 0.0), rank, logdet
 
 
 def _adjust_chunk(w: _Chunk, times, share: float, with_rates: bool = True) -> dict:
@@ -297,14 +313,14 @@ def _adjust_chunk(w: _Chunk, times, share: float, with_rates: bool = True) -> di
     N, n = len(w.y), w.A.shape[-1] // 3
     R = share * w.R1
     R[:, np.arange(R.shape[1]), np.arange(R.shape[1])] = 1.0
-    G = np.linalg.cholesky(R)
-    both = np.linalg.solve(G, np.concatenate([w.A, w.y[..., None]], axis=-1))
-    At, yt = both[..., :-1], both[..., -1]
-    x, cx, t2, rank, logdet = _fit(At, yt, None)
+    equations = _normal_equations(w.A, w.y, R)
+    x, cx, t2, rank, logdet = _fit(*equations)
     dof = np.maximum(w.det.sum(1) - rank, 0)
-    out = {"x": x.reshape(N, n, 3), "cov_full": cx, "chi2": t2, "dof": dof,
-           "logdet": 2 * np.log(np.diagonal(G, axis1=1, axis2=2)).sum(1) + logdet}
-    if with_rates:
+    out = {"x": x.reshape(N, n, 3), "cov_full": cx, "chi2": t2, "dof": dof}
+    if not with_rates:                  # the components' likelihood: log |R| |AᵀR⁻¹A|
+        G = np.linalg.cholesky(R)
+        out["logdet"] = 2 * np.log(np.diagonal(G, axis1=1, axis2=2)).sum(1) + logdet
+    else:
         tau = np.asarray(times[1:], np.float64) - times[0]
         eye = np.eye(3)
         for name, H in (("velocity", np.kron(tau[:, None], eye)),
@@ -313,7 +329,7 @@ def _adjust_chunk(w: _Chunk, times, share: float, with_rates: bool = True) -> di
                 out[name] = np.full((N, 3), np.nan)
                 out[name + "_cov"] = np.full((N, 3, 3), np.nan)
                 continue
-            sol, c, t, r, _ = _fit(At, yt, H)
+            sol, c, t, r, _ = _fit(*equations, H)
             # the model's misfit (a slide that accelerates is not linear) widens the rate's
             # uncertainty: a posteriori variance factor where it exceeds 1
             f = np.maximum(1.0, t / np.maximum(w.det.sum(1) - r, 1))

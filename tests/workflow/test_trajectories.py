@@ -180,3 +180,28 @@ def test_cholesky_path_equals_the_eigenbasis_solution():
     np.testing.assert_array_equal(rank, det.sum(1))
     np.testing.assert_allclose(logdet, np.where(det, np.log(np.where(det, mu, 1.0)), 0).sum(1))
     assert (rank[::3] <= 5).all() and (rank == 6).sum() > 100 and (rank < 6).sum() > 100
+
+
+def test_fits_from_the_normal_equations_equal_the_whitened_least_squares():
+    """The GLS fit from AᵀR⁻¹A, AᵀR⁻¹y, yᵀR⁻¹y (all parameters, or a map H of fewer) gives
+    the solution and residual χ² of least squares on the system whitened by R's Cholesky
+    factor."""
+    from dvf_geo.workflow.trajectories import _fit, _normal_equations
+
+    rng = np.random.default_rng(5)
+    N, M, U = 300, 12, 6
+    A, y = rng.normal(size=(N, M, U)), rng.normal(size=(N, M))
+    C = rng.normal(size=(N, M, M)) * 0.2
+    R = C @ C.transpose(0, 2, 1) + np.eye(M)
+    H = np.kron(np.array([[1.0], [2.0]]), np.eye(3))                 # (6, 3)
+    G = np.linalg.cholesky(R)
+    At, yt = np.linalg.solve(G, A), np.linalg.solve(G, y[..., None])[..., 0]
+    equations = _normal_equations(A, y, R)
+    for h in (None, H):
+        design = At if h is None else At @ h
+        ref = np.stack([np.linalg.lstsq(d, v, rcond=None)[0] for d, v in zip(design, yt)])
+        chi2 = np.sum((yt - np.einsum("nmu,nu->nm", design, ref)) ** 2, axis=1)
+        sol, _, t2, rank, _ = _fit(*equations, h)
+        np.testing.assert_allclose(sol, ref, rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(t2, chi2, rtol=1e-8, atol=1e-10)
+        assert (rank == design.shape[-1]).all()
