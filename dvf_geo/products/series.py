@@ -17,6 +17,7 @@ import numpy as np
 
 from ..dimensions import COVARIANCE_NAMES, DETERMINED_LIMIT, packed_covariance, significance
 from ..io import PointCloud, write_points
+from ..parallel import by_rows
 from .gis import default_styles, grid_pick, grid_size_for, write_layers
 
 #: Most features of the time-enabled point layer (all epochs together) and of the
@@ -94,7 +95,7 @@ def _vector(x: np.ndarray, cov: np.ndarray, given: np.ndarray | None = None
             ) -> dict[str, np.ndarray]:
     """A vector where ``given`` (default: where all three directions are determined), with
     its rank, LoD95 and significance over the determined directions."""
-    rank, lod, sig = significance(x, cov)
+    rank, lod, sig = by_rows(significance, x, cov)          # on two threads where free
     given = (rank == 3) if given is None else given
     return {"d": np.where(given[:, None], x, np.nan), "rank": rank,
             "lod": np.where(given, lod, np.nan), "sig": np.where(given, sig, 0).astype(np.uint8)}
@@ -159,11 +160,25 @@ def _thin(xyz: np.ndarray, valid: np.ndarray, target: int) -> np.ndarray:
     return idx[grid_pick(xyz[idx], grid_size_for(xyz[idx], target))]
 
 
-def write_series_gpkg(path: str | os.PathLike, field: SeriesField) -> dict:
+class SeriesLayers:
     """``series.gpkg``: the time-enabled POINTZ layer ``epochs`` (one feature per thinned
     point and epoch, E0 included at zero, ``epoch_time`` the epoch's UTC date-time, geometry
     at the E0 position) and the LINESTRINGZ layer ``trajectories`` (p + x_i through the
-    epochs with a full vector). Returns what it holds."""
+    epochs with a full vector); ``info``: what they hold.
+
+    Built from the field (which holds the interpreter) apart from :meth:`write` (GDAL's
+    work, which does not: a thread can write them while the interpreter goes on)."""
+
+    def __init__(self, field: SeriesField) -> None:
+        self.layers, self.styles, self.info = _series_layers(field)
+
+    def write(self, path: str | os.PathLike) -> Path:
+        """Write the GeoPackage, atomically."""
+        return write_layers(path, self.layers, {"epochs": "Point Z",
+                                                "trajectories": "LineString Z"}, self.styles)
+
+
+def _series_layers(field: SeriesField) -> tuple[dict, dict, dict]:
     import geopandas as gpd
     import pandas as pd
     import shapely
@@ -194,9 +209,8 @@ def write_series_gpkg(path: str | os.PathLike, field: SeriesField) -> dict:
     lines = _trajectories(field, epochs, full)
     layers = {"epochs": points, "trajectories": lines}
     styles = default_styles(layers, "series_")
-    write_layers(path, layers, {"epochs": "Point Z", "trajectories": "LineString Z"}, styles)
-    return {"epoch_features": len(points), "points": len(keep),
-            "trajectories": len(lines), "styles": sorted(styles)}
+    return layers, styles, {"epoch_features": len(points), "points": len(keep),
+                            "trajectories": len(lines), "styles": sorted(styles)}
 
 
 def _trajectories(field: SeriesField, epochs: list[dict], full: np.ndarray):

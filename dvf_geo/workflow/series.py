@@ -16,6 +16,7 @@ import json
 import os
 import sys
 import zipfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +38,7 @@ from ..io.stream import EpochFile
 from ..io.table import iso
 from ..products.compare import compare, read_stations
 from ..products.evaluate import match_points
-from ..products.series import SeriesField, write_series_gpkg, write_series_laz
+from ..products.series import SeriesField, SeriesLayers, write_series_laz
 from ..products.series_report import write_series_report
 from ..progress import silent
 from ..resolution import RESOLUTION_SAMPLE, mean_resolution
@@ -369,11 +370,14 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
         field = SeriesField(cloud, [e.time for e in epochs], traj, normal, spec.unit,
                             fallback)
         progress("write", 0.95)
-        with output_faults(out), staged_products(out, PRODUCTS, "series.json") as stage:
+        with output_faults(out), staged_products(out, PRODUCTS, "series.json") as stage, \
+                ThreadPoolExecutor(1) as pool:
             with timer.stage("write"):
+                layers = SeriesLayers(field)
+                # GDAL writes the GeoPackage on a thread while the LAZ and the report are made
+                pending_gpkg = pool.submit(layers.write, stage / "series.gpkg")
                 write_series_laz(stage / "series.laz", field)
-                gpkg = write_series_gpkg(stage / "series.gpkg", field)
-                counts = field.counts()
+                gpkg, counts = layers.info, field.counts()
             info = {
                 "dvf_geo": __version__, "versions": versions(), "config": cfg.to_dict(),
                 "epochs": [{"index": k, **e.to_dict()} for k, e in enumerate(epochs)],
@@ -390,6 +394,8 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
             }
             with timer.stage("report"):
                 write_series_report(stage / "report.html", field, info)
+            with timer.stage("write"):
+                pending_gpkg.result()
             info["timings_s"] = timer.to_dict()
             write_json(stage / "series.json", info)
         if stations is not None:
