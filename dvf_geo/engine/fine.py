@@ -150,13 +150,19 @@ def plane_step(x: np.ndarray, q: np.ndarray, nq: np.ndarray, group: np.ndarray, 
     c = np.column_stack([np.bincount(group, w * x[:, k], minlength=n) for k in range(3)])
     c /= np.where(ok, W, 1.0)[:, None]
     xc = x - c[group]
-    A = np.hstack([np.cross(xc, nq), nq])                      # (Q, 6)
+    # the rows (xc × n, n) as six contiguous columns, each once weighted
+    a = np.empty((6, len(x)))
+    a[0] = xc[:, 1] * nq[:, 2] - xc[:, 2] * nq[:, 1]
+    a[1] = xc[:, 2] * nq[:, 0] - xc[:, 0] * nq[:, 2]
+    a[2] = xc[:, 0] * nq[:, 1] - xc[:, 1] * nq[:, 0]
+    a[3:] = nq.T
+    wa = w * a
     r = np.einsum("ij,ij->i", x - q, nq)
     AtA = np.empty((n, 6, 6))
     for i in range(6):
         for j in range(i, 6):
-            AtA[:, i, j] = AtA[:, j, i] = np.bincount(group, w * A[:, i] * A[:, j], minlength=n)
-    Atb = np.column_stack([np.bincount(group, -w * A[:, i] * r, minlength=n) for i in range(6)])
+            AtA[:, i, j] = AtA[:, j, i] = np.bincount(group, wa[i] * a[j], minlength=n)
+    Atb = np.column_stack([np.bincount(group, -wa[i] * r, minlength=n) for i in range(6)])
     reg = 1e-9 * np.trace(AtA, axis1=1, axis2=2)[:, None, None] + 1e-12
     AtA = AtA + reg * np.eye(6)
     xi = np.linalg.solve(AtA, Atb[..., None])[..., 0]
