@@ -101,7 +101,12 @@ def _graph(neighbours: np.ndarray, distances: np.ndarray, k_graph: int, n: int):
     d = distances[:, :k].ravel()
     a, b = np.minimum(src, dst), np.maximum(src, dst)
     key = a.astype(np.int64) * n + b
-    _, first = np.unique(key, return_index=True)
+    # one edge per key, in key order (an edge found from both ends has the same distance
+    # both times, so which of the two is kept does not matter; a plain argsort is 3x
+    # faster than np.unique's stable one)
+    order = np.argsort(key)
+    sk = key[order]
+    first = order[np.r_[True, sk[1:] != sk[:-1]]]
     a, b, d = a[first], b[first], d[first]
     w = 1.0 / (1.0 + d / max(d.mean(), 1e-12))
     return a, b, w
