@@ -17,7 +17,6 @@ from typing import Callable
 import numpy as np
 
 from ..errors import output_fault
-from ..parallel import cores
 from .split import join_parts, split_task, task_name
 from .tasks import TileTask, run_task, stored_record
 
@@ -64,17 +63,6 @@ def omp_threads() -> str:
     return _OMP
 
 
-def worker_environ(workers: int) -> dict[str, str]:
-    """The environment of a local cluster's workers: this process's OpenMP thread count,
-    and where the workers' OpenMP threads together outnumber the cores (and the user set
-    no policy), ``OMP_WAIT_POLICY=PASSIVE``: an idle OpenMP thread then sleeps instead of
-    spinning on a core that another worker needs. It changes no result, only the waiting."""
-    env = {"OMP_NUM_THREADS": _OMP}
-    if "OMP_WAIT_POLICY" not in os.environ and workers * int(_OMP) > cores():
-        env["OMP_WAIT_POLICY"] = "PASSIVE"
-    return env
-
-
 def local_cluster(workers: int, memory_limit: str = "auto"):
     """A local Dask cluster of single-threaded worker processes whose OpenMP thread count is
     this process's. A task whose worker dies is tried on another worker once
@@ -89,14 +77,12 @@ def local_cluster(workers: int, memory_limit: str = "auto"):
 
     # a worker holds only the task it runs (saturation 1): a worker that dies then counts
     # against that task alone, not against the tiles queued behind it
-    env = worker_environ(workers)
-    with dask.config.set({**{f"distributed.nanny.pre-spawn-environ.{k}": v
-                             for k, v in env.items()},
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.OMP_NUM_THREADS": _OMP,
                           "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
                           "distributed.scheduler.worker-saturation": 1.0}):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                             memory_limit=memory_limit, dashboard_address=":0",
-                            silence_logs=logging.ERROR, env=env)
+                            silence_logs=logging.ERROR, env={"OMP_NUM_THREADS": _OMP})
 
 
 def connect(workers: int | None, scheduler: str | None, memory_limit: str = "auto"):
@@ -254,8 +240,6 @@ def _dask(todo: list[TileTask], on_done: OnDone, tracker: TileProgress, log,
                 tracker.finished(rec, _seconds(rec))
         return {"executor": "dask", "scheduler": scheduler or "local", "workers": n,
                 "omp_threads": omp if cluster is not None else None,
-                "omp_wait_policy": worker_environ(n).get("OMP_WAIT_POLICY")
-                if cluster is not None else None,
                 "dashboard": client.dashboard_link, "failed": tracker.failed,
                 "tiles_split": split}
     finally:

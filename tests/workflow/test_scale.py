@@ -268,17 +268,3 @@ def test_damaged_tile_results_are_recomputed_not_trusted(sequential, copc_scene,
     resumed = {t["index"] for t in info["tiles"] if t.get("resumed")}
     assert len(resumed) == len(info["tiles"]) - 3
     _same_output(sequential, out)
-
-
-def test_workers_that_outnumber_the_cores_wait_passively(monkeypatch):
-    """Idle OpenMP threads of local workers sleep where the workers' threads together
-    outnumber the cores, unless the user chose a policy."""
-    from dvf_geo.workflow import cluster
-
-    monkeypatch.setattr(cluster, "_OMP", "2")
-    monkeypatch.setattr(cluster, "cores", lambda: 2)
-    monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
-    assert cluster.worker_environ(2) == {"OMP_NUM_THREADS": "2", "OMP_WAIT_POLICY": "PASSIVE"}
-    assert cluster.worker_environ(1) == {"OMP_NUM_THREADS": "2"}
-    monkeypatch.setenv("OMP_WAIT_POLICY", "ACTIVE")
-    assert cluster.worker_environ(2) == {"OMP_NUM_THREADS": "2"}
