@@ -25,6 +25,7 @@ from ..config import RunConfig
 from ..engine.epoch import Epoch, prepare_epoch
 from ..engine.sampling import Downsampled
 
+
 def _digest(xyz: np.ndarray, grey, voxel: float, origin: np.ndarray, cfg: RunConfig,
             descriptor) -> str:
     h = hashlib.sha256()
@@ -84,8 +85,8 @@ class PreparedEpochs:
             return None
         return epoch if len(ds.point_voxel) == n else None
 
-
     def record(self) -> dict:
+        """What a tile's record says of its prepared epochs."""
         return {"hits": self.hits, "misses": self.misses, "used": self.used}
 
 

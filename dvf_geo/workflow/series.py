@@ -45,8 +45,8 @@ from ..resolution import RESOLUTION_SAMPLE, mean_resolution
 from ..timing import Timer
 from .memory import check_series_memory, parse_size
 from .records import versions
-from .run import PRODUCTS as PAIR_PRODUCTS
 from .prepared import keep_only
+from .run import PRODUCTS as PAIR_PRODUCTS
 from .run import run
 from .series_inputs import Epoch, Series
 from .tasks import Frame
