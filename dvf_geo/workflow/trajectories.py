@@ -27,9 +27,10 @@ from scipy.stats import chi2
 
 from ..dimensions import DETERMINED_LIMIT, FREE_VARIANCE, trace_below
 
-#: Memory of the points adjusted at once: about 430 m² bytes per point for m pairs (the
-#: whitened design, correlation and Cholesky factor of 3m rows), so the chunk shrinks as the
-#: series grows and the peak stays bounded whatever the number of points.
+#: Memory of the points adjusted at once: about 8 (64 m + 54 (n+1)²) bytes per point for m
+#: pairs of n + 1 epochs (the pairs' 3x3 terms and the Gram matrices of :class:`_Gram`), so
+#: the chunk shrinks as the series grows and the peak stays bounded whatever the number of
+#: points.
 CHUNK_BYTES = 128 * 2**20
 #: The largest shared share ρ (at 1 the model is singular).
 MAX_SHARE = 0.9
@@ -42,8 +43,9 @@ THREADS = min(2, os.cpu_count() or 1)
 
 
 def chunk_points(m: int) -> int:
-    """Points adjusted at once for ``m`` pairs."""
-    return max(500, CHUNK_BYTES // (430 * m * m))
+    """Points adjusted at once for ``m`` pairs (2n - 1 for n + 1 epochs)."""
+    n = (m + 1) // 2
+    return max(500, CHUNK_BYTES // (8 * (64 * m + 54 * (n + 1) ** 2)))
 
 
 def series_pairs(n_epochs: int) -> list[tuple[int, int]]:
@@ -178,68 +180,73 @@ def fails(stat: np.ndarray, dof: np.ndarray) -> np.ndarray:
     return (dof > 0) & (stat > chi2_quantile(0.95, np.maximum(dof, 1)))
 
 
-def _whiten(d: np.ndarray, cov: np.ndarray):
-    """Each pair in its eigenbasis: whitened values (N, m, 3), eigenvectors (N, m, 3, 3),
-    1/σ (N, m, 3) and the determined directions (N, m, 3)."""
+def _pair_terms(d: np.ndarray, cov: np.ndarray):
+    """Each pair's determined part, from its eigenbasis: Σ⁺ (the inverse over the determined
+    directions), Σ^-1/2 there and the projector onto them (N, m, 3, 3), Σ⁺d and Σ^-1/2 d
+    (N, m, 3), and per point Σ dᵀΣ⁺d and the number of determined directions."""
     ok = np.isfinite(d).all(-1) & np.isfinite(cov).all((-1, -2))
     safe = np.where(ok[..., None, None], cov, np.eye(3))
     lam, V = np.linalg.eigh(safe)
     det = ok[..., None] & (lam < DETERMINED_LIMIT) & (lam > 1e-12)
     inv = np.where(det, 1.0 / np.sqrt(np.where(det, lam, 1.0)), 0.0)
-    y = np.einsum("nmij,nmi->nmj", V, np.where(ok[..., None], d, 0.0)) * inv
-    return y, V, inv, det
+    y = np.einsum("nmij,nmi->nmj", V, np.where(ok[..., None], d, 0.0)) * inv   # whitened
+    Vt = V.transpose(0, 1, 3, 2)
+    Vi = V * inv[..., None, :]
+    terms = (Vi * inv[..., None, :]) @ Vt, Vi @ Vt, (V * det[..., None, :]) @ Vt
+    return (*terms, (Vi @ y[..., None])[..., 0], (V @ y[..., None])[..., 0],
+            np.einsum("nmj,nmj->n", y, y), det.sum((1, 2)))
 
 
-def _design(pairs: list[tuple[int, int]], n: int) -> np.ndarray:
-    """(m, n) coefficients of x_1..x_n in each pair's observation."""
-    B = np.zeros((len(pairs), n))
+def _signs(pairs: list[tuple[int, int]], n: int) -> np.ndarray:
+    """(m, n + 1): -1 at each pair's first epoch, +1 at its second (the coefficients of
+    x_0..x_n in its observation, and of its epochs' shared errors)."""
+    S = np.zeros((len(pairs), n + 1))
     for p, (a, b) in enumerate(pairs):
-        B[p, b - 1] += 1.0
-        if a > 0:
-            B[p, a - 1] -= 1.0
-    return B
-
-
-def _sharing(pairs: list[tuple[int, int]]) -> np.ndarray:
-    """(m, m) sum of s_p(e) s_q(e) over the epochs e that pairs p ≠ q share."""
-    m = len(pairs)
-    S = np.zeros((m, m))
-    for p, (a, b) in enumerate(pairs):
-        for q, (c, e) in enumerate(pairs):
-            if p != q:
-                sp, sq = {a: -1, b: 1}, {c: -1, e: 1}
-                S[p, q] = sum(sp[k] * sq[k] for k in sp.keys() & sq.keys())
+        S[p, a], S[p, b] = -1.0, 1.0
     return S
 
 
+def _blocks(X: np.ndarray, L: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Σ_p L_pi M_pj X_p as block (i, j) of an (N, 3a, 3b) matrix, from (N, m, 3, 3) ``X``
+    and (m, a), (m, b) coefficients (a small product per point: no threads of BLAS's own
+    beside the adjustment's)."""
+    N, (a, b) = len(X), (L.shape[1], M.shape[1])
+    Y = np.einsum("pi,pj->ijp", L, M).reshape(a * b, len(L)) @ X.reshape(N, len(L), 9)
+    return Y.reshape(N, a, b, 3, 3).transpose(0, 1, 3, 2, 4).reshape(N, 3 * a, 3 * b)
+
+
+def _stacked(x: np.ndarray, L: np.ndarray) -> np.ndarray:
+    """Σ_p L_pi x_p as part i of an (N, 3a) vector, from (N, m, 3) ``x``."""
+    return (L.T @ x).reshape(len(x), -1)
+
+
 @dataclass
-class _Chunk:
-    """A chunk of points' observations in the pairs' eigenbases (whatever ρ): the whitened
-    design (N, 3m, 3n) and values (N, 3m), the whitened cross-correlation per unit of ρ
-    (N, 3m, 3m, zero diagonal) and the determined directions (N, 3m)."""
+class _Gram:
+    """A chunk of points' least-squares terms, whatever ρ.
 
-    A: np.ndarray
-    y: np.ndarray
-    R1: np.ndarray
-    det: np.ndarray
+    The whitened system has one row per pair and determined direction: design A (3n
+    columns, x_1..x_n), values y and correlation R = (1-ρ)I + (ρ/2)GGᵀ, G (3(n+1) columns)
+    the rows' loads on the epochs' shared errors (the module's model: G_(p,j),(e,k) =
+    s_p(e) v_pj,k). Everything the fit needs is AᵀA, Aᵀy, yᵀy, F = GᵀA, g = Gᵀy and GᵀG,
+    each a sum of the pairs' 3x3 terms, so R is never formed (:func:`_normal_equations`).
+    """
+
+    AA: np.ndarray
+    Ay: np.ndarray
+    yy: np.ndarray
+    F: np.ndarray
+    g: np.ndarray
+    GG: np.ndarray
+    rows: np.ndarray         #: the number of determined rows (N,)
 
 
-def _whitened(d, cov, pairs: list[tuple[int, int]], n: int) -> _Chunk:
-    """One chunk's :class:`_Chunk`."""
-    N, m = d.shape[:2]
-    y, V, inv, det = _whiten(d, cov)
-    # whitened design: row (p, j) = inv_pj v_pjᵀ Σ_k B_pk x_k (an outer product)
-    Vt = (V * inv[:, :, None, :]).transpose(0, 1, 3, 2)           # (N, m, j, i)
-    A = (Vt[:, :, :, None, :] * _design(pairs, n)[None, :, None, :, None]).reshape(
-        N, 3 * m, 3 * n)
-    # in each pair's eigenbasis the cross-correlation of pairs p, q is s s ρ/2 V_pᵀV_q:
-    # all of them at once as WᵀW, W the (3, 3m) eigenvectors side by side
-    W = V.transpose(0, 2, 1, 3).reshape(N, 3, 3 * m)
-    R1 = (W.transpose(0, 2, 1) @ W) * np.kron(_sharing(pairs) / 2, np.ones((3, 3)))
-    detv = det.reshape(N, 3 * m)
-    R1 *= detv[:, :, None] & detv[:, None, :]
-    R1[:, np.arange(3 * m), np.arange(3 * m)] = 0.0
-    return _Chunk(A, y.reshape(N, 3 * m), R1, detv)
+def _gram(d, cov, pairs: list[tuple[int, int]], n: int) -> _Gram:
+    """One chunk's :class:`_Gram`."""
+    S = _signs(pairs, n)
+    B = S[:, 1:]                                    # x_0 = 0
+    pinv, root, proj, pinv_d, root_d, yy, rows = _pair_terms(d, cov)
+    return _Gram(_blocks(pinv, B, B), _stacked(pinv_d, B), yy, _blocks(root, S, B),
+                 _stacked(root_d, S), _blocks(proj, S, S), rows)
 
 
 def _definite(M: np.ndarray, floor: float) -> np.ndarray:
@@ -284,15 +291,27 @@ def _solve(normal: np.ndarray, rhs: np.ndarray):
     return sol, cov, rank, logdet
 
 
-def _normal_equations(A: np.ndarray, y: np.ndarray, R: np.ndarray):
-    """AᵀR⁻¹A, AᵀR⁻¹y and yᵀR⁻¹y of the batched GLS problems with design ``A`` (N, M, U),
-    values ``y`` (N, M) and correlation ``R`` (N, M, M) (one LU solve per point: faster
-    than whitening by its Cholesky factor, which numpy can only solve as a general system)."""
-    Z = np.linalg.solve(R, np.concatenate([A, y[..., None]], axis=-1))
-    At = A.transpose(0, 2, 1)
-    normal = At @ Z[..., :-1]
-    return ((normal + normal.transpose(0, 2, 1)) / 2, (At @ Z[..., -1:])[..., 0],
-            np.einsum("nm,nm->n", y, Z[..., -1]))
+def _normal_equations(w: _Gram, share: float, with_logdet: bool = False):
+    """AᵀR⁻¹A, AᵀR⁻¹y, yᵀR⁻¹y and log|R| (None unless ``with_logdet``) of the chunk's GLS
+    problems at ``share`` ρ, by
+    Woodbury: R⁻¹ = (I - αG(I + αGᵀG)⁻¹Gᵀ)/(1-ρ), α = ρ/(2(1-ρ)), one solve with
+    I + αGᵀG (3(n+1) rows, fewer than R's 3m) per point."""
+    c = 1.0 / (1.0 - share)
+    logdet = w.rows * np.log1p(-share) if with_logdet else None
+    if share == 0:
+        return w.AA, w.Ay, w.yy, logdet
+    alpha = share * c / 2
+    K = alpha * w.GG
+    K[:, np.arange(K.shape[1]), np.arange(K.shape[1])] += 1.0
+    Z = np.linalg.solve(K, np.concatenate([w.F, w.g[..., None]], axis=-1))
+    Ft = w.F.transpose(0, 2, 1)
+    normal = c * (w.AA - alpha * (Ft @ Z[..., :-1]))
+    rhs = c * (w.Ay - alpha * (Ft @ Z[..., -1:])[..., 0])
+    yy = c * (w.yy - alpha * np.einsum("ne,ne->n", w.g, Z[..., -1]))
+    if with_logdet:
+        logdet = logdet + 2 * np.log(np.diagonal(np.linalg.cholesky(K), axis1=1,
+                                                 axis2=2)).sum(1)
+    return (normal + normal.transpose(0, 2, 1)) / 2, rhs, yy, logdet
 
 
 def _fit(normal: np.ndarray, rhs: np.ndarray, yy: np.ndarray, H: np.ndarray | None = None):
@@ -308,18 +327,15 @@ def _fit(normal: np.ndarray, rhs: np.ndarray, yy: np.ndarray, H: np.ndarray | No
     return sol, cov, np.maximum(t2, 0.0), rank, logdet
 
 
-def _adjust_chunk(w: _Chunk, times, share: float, with_rates: bool = True) -> dict:
+def _adjust_chunk(w: _Gram, times, share: float, with_rates: bool = True) -> dict:
     """Adjust one chunk of points at the shared share ``share``: see :func:`adjust`."""
-    N, n = len(w.y), w.A.shape[-1] // 3
-    R = share * w.R1
-    R[:, np.arange(R.shape[1]), np.arange(R.shape[1])] = 1.0
-    equations = _normal_equations(w.A, w.y, R)
+    N, n = len(w.yy), w.AA.shape[-1] // 3
+    *equations, log_r = _normal_equations(w, share, with_logdet=not with_rates)
     x, cx, t2, rank, logdet = _fit(*equations)
-    dof = np.maximum(w.det.sum(1) - rank, 0)
+    dof = np.maximum(w.rows - rank, 0)
     out = {"x": x.reshape(N, n, 3), "cov_full": cx, "chi2": t2, "dof": dof}
     if not with_rates:                  # the components' likelihood: log |R| |AᵀR⁻¹A|
-        G = np.linalg.cholesky(R)
-        out["logdet"] = 2 * np.log(np.diagonal(G, axis1=1, axis2=2)).sum(1) + logdet
+        out["logdet"] = log_r + logdet
     else:
         tau = np.asarray(times[1:], np.float64) - times[0]
         eye = np.eye(3)
@@ -332,7 +348,7 @@ def _adjust_chunk(w: _Chunk, times, share: float, with_rates: bool = True) -> di
             sol, c, t, r, _ = _fit(*equations, H)
             # the model's misfit (a slide that accelerates is not linear) widens the rate's
             # uncertainty: a posteriori variance factor where it exceeds 1
-            f = np.maximum(1.0, t / np.maximum(w.det.sum(1) - r, 1))
+            f = np.maximum(1.0, t / np.maximum(w.rows - r, 1))
             k = 0 if name == "velocity" else 3
             out[name] = sol[:, k:k + 3]
             out[name + "_cov"] = c[:, k:k + 3, k:k + 3] * f[:, None, None]
@@ -384,7 +400,7 @@ def adjust(d: np.ndarray, cov: np.ndarray, pairs: list[tuple[int, int]], times: 
                     np.full((N, 3), np.nan), np.full((N, 3, 3), np.nan))
     t2, dof = np.zeros(N), np.zeros(N, np.int64)
     def one(sl):
-        return _adjust_chunk(_whitened(d[sl], cov[sl], pairs, n), times, share)
+        return _adjust_chunk(_gram(d[sl], cov[sl], pairs, n), times, share)
 
     slices = _slices(N, len(pairs))
     for sl, o in zip(slices, _mapped(one, slices)):
@@ -429,7 +445,7 @@ def estimate_components(d: np.ndarray, cov: np.ndarray, pairs: list[tuple[int, i
     rng = np.random.default_rng(seed)
     idx = rng.choice(len(d), min(sample, len(d)), replace=False)
     d, cov = d[idx], cov[idx]
-    chunks = [_whitened(d[sl], cov[sl], pairs, n) for sl in _slices(len(d), len(pairs))]
+    chunks = [_gram(d[sl], cov[sl], pairs, n) for sl in _slices(len(d), len(pairs))]
     grid = np.linspace(0.0, MAX_SHARE, 7)
     keys = ("chi2", "dof", "logdet")
 

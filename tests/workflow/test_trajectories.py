@@ -182,11 +182,64 @@ def test_cholesky_path_equals_the_eigenbasis_solution():
     assert (rank[::3] <= 5).all() and (rank == 6).sum() > 100 and (rank < 6).sum() > 100
 
 
+def _dense_system(d, cov, pairs, n, rho):
+    """The whitened system written out row by row from the module's error model: one row per
+    pair and determined direction, design A, values y and correlation R (the reference)."""
+    from dvf_geo.dimensions import DETERMINED_LIMIT
+
+    rows_a, rows_y, loads = [], [], []
+    for p, (a, b) in enumerate(pairs):
+        lam, V = np.linalg.eigh(cov[p])
+        for j in range(3):
+            if not (np.isfinite(d[p]).all() and 1e-12 < lam[j] < DETERMINED_LIMIT):
+                continue
+            row = np.zeros(3 * n)
+            row[3 * (b - 1):3 * b] += V[:, j] / np.sqrt(lam[j])
+            if a > 0:
+                row[3 * (a - 1):3 * a] -= V[:, j] / np.sqrt(lam[j])
+            load = np.zeros(3 * (n + 1))                # on the epochs' shared errors
+            load[3 * b:3 * b + 3], load[3 * a:3 * a + 3] = V[:, j], -V[:, j]
+            rows_a.append(row), rows_y.append(V[:, j] @ d[p] / np.sqrt(lam[j]))
+            loads.append(load)
+    G = np.array(loads)
+    R = (1 - rho) * np.eye(len(G)) + rho / 2 * G @ G.T
+    return np.array(rows_a), np.array(rows_y), R
+
+
+def test_normal_equations_equal_the_dense_whitened_system():
+    """AᵀR⁻¹A, AᵀR⁻¹y, yᵀR⁻¹y and log|R| from the pairs' 3x3 terms (Woodbury) equal those of
+    the whitened system written out in full, with missing, normal-only and degenerate pairs."""
+    from dvf_geo.workflow.trajectories import _gram, _normal_equations
+
+    rng = np.random.default_rng(8)
+    n, N = 3, 40
+    pairs = series_pairs(n + 1)
+    d = rng.normal(0, 0.1, (N, len(pairs), 3))
+    cov = np.stack([_random_cov(rng, N) for _ in pairs], 1)
+    d[::5, 1] = np.nan                                              # a pair missing
+    u = rng.normal(size=(N, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    nn = np.einsum("ni,nj->nij", u, u)
+    cov[1::4, 2] = 1e-4 * nn[1::4] + FREE_VARIANCE * (np.eye(3) - nn[1::4])   # normal only
+    w = _gram(d, cov, pairs, n)
+    for rho in (0.0, 0.3, 0.9):
+        normal, rhs, yy, logdet = _normal_equations(w, rho, with_logdet=True)
+        for i in range(N):
+            A, y, R = _dense_system(d[i], cov[i], pairs, n, rho)
+            Ri = np.linalg.inv(R)
+            np.testing.assert_allclose(normal[i], A.T @ Ri @ A, rtol=1e-9, atol=1e-6)
+            np.testing.assert_allclose(rhs[i], A.T @ Ri @ y, rtol=1e-9, atol=1e-6)
+            np.testing.assert_allclose(yy[i], y @ Ri @ y, rtol=1e-9)
+            np.testing.assert_allclose(logdet[i], np.linalg.slogdet(R)[1], rtol=1e-9,
+                                       atol=1e-9)
+            assert w.rows[i] == len(y)
+
+
 def test_fits_from_the_normal_equations_equal_the_whitened_least_squares():
     """The GLS fit from AᵀR⁻¹A, AᵀR⁻¹y, yᵀR⁻¹y (all parameters, or a map H of fewer) gives
     the solution and residual χ² of least squares on the system whitened by R's Cholesky
     factor."""
-    from dvf_geo.workflow.trajectories import _fit, _normal_equations
+    from dvf_geo.workflow.trajectories import _fit
 
     rng = np.random.default_rng(5)
     N, M, U = 300, 12, 6
@@ -196,7 +249,8 @@ def test_fits_from_the_normal_equations_equal_the_whitened_least_squares():
     H = np.kron(np.array([[1.0], [2.0]]), np.eye(3))                 # (6, 3)
     G = np.linalg.cholesky(R)
     At, yt = np.linalg.solve(G, A), np.linalg.solve(G, y[..., None])[..., 0]
-    equations = _normal_equations(A, y, R)
+    equations = (At.transpose(0, 2, 1) @ At, np.einsum("nmu,nm->nu", At, yt),
+                 np.einsum("nm,nm->n", yt, yt))
     for h in (None, H):
         design = At if h is None else At @ h
         ref = np.stack([np.linalg.lstsq(d, v, rcond=None)[0] for d, v in zip(design, yt)])
