@@ -1,5 +1,7 @@
-"""Integration of the partition levels: level 1 where valid, else level 2, else level 3;
-then every voxel near a boundary of motions takes the neighbouring motion that fits it best;
+"""Integration of the partition levels: level 1 where valid, else level 2, else level 3,
+and the coarsest valid level where its motion explains the finer patch as well as the finer
+patch's own motion (:func:`prefer_coarser`); then every voxel near a boundary of motions
+takes the neighbouring motion that fits it best;
 at the end, a voxel that nothing explains takes its patch's least translation where its own
 window fits it (:func:`local_least`).
 """
@@ -9,6 +11,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..dimensions import CHI2_6_95
+from .fine import apply
+from .groups import argmin_by, rank_in_group, window_inflation
 from .sampling import local_reach
 
 
@@ -31,6 +36,77 @@ def integrate_levels(valid: list[np.ndarray], levels: tuple[int, ...]) -> np.nda
     for lev, ok in zip(levels, valid):
         chosen[(chosen == 0) & ok] = lev
     return chosen
+
+
+def _plane_residuals(x: np.ndarray, tree, tgt: np.ndarray, tgt_normals: np.ndarray,
+                     inlier_distance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Signed distance of each moved point to the tangent plane of its nearest target
+    point, and whether that point lies within ``inlier_distance`` (else the distance is 0)."""
+    d, j = tree.query(x, k=1, distance_upper_bound=inlier_distance, workers=-1)
+    ok = np.isfinite(d)
+    jj = np.where(ok, j, 0)
+    return np.where(ok, np.einsum("ij,ij->i", x - tgt[jj], tgt_normals[jj]), 0.0), ok
+
+
+def prefer_coarser(chosen: np.ndarray, per_level: list[dict], levels: tuple[int, ...],
+                   xyz: np.ndarray, neighbours: np.ndarray, tree, tgt: np.ndarray,
+                   tgt_normals: np.ndarray, inlier_distance: float) -> np.ndarray:
+    """The chosen level of every voxel, moved to the coarsest valid level whose motion
+    explains the voxel's finer patch as well as that patch's own motion does.
+
+    A finer patch's motion is fitted to fewer points, so it is noisier, and it always fits
+    them at least as well as a coarser patch's motion. The coarser one (coarsest first) is
+    taken where the data do not ask for the finer: where it raises the finer patch's
+    truncated sum of squared point-to-plane residuals (misfits beyond ``inlier_distance``
+    count as that distance) by no more than fitting six parameters lowers it by chance
+    95 % of the time: χ²₆(0.95) times the finer fit's residual variance, widened by the
+    correlation of neighbouring residuals (:func:`.groups.window_inflation`). Finer
+    motions anchored by image matches keep them (the residuals do not see what the
+    images fix). ``per_level``: the levels' results (``valid``, ``patch``, ``R``, ``t``,
+    ``anchored`` per voxel) in the order of ``levels``, finest first, their patches nested.
+    """
+    out = chosen.copy()
+    tau2 = inlier_distance ** 2
+    row = np.full(len(xyz) + 1, -1)
+    for a, lev in enumerate(levels):
+        fine = per_level[a]
+        left = (chosen == lev) & ~fine["anchored"]
+        if not left.any() or not any(c["valid"].any() for c in per_level[a + 1:]):
+            continue
+        own = np.flatnonzero(left)                 # each voxel moved by its own motion
+        r_own, ok_own = np.zeros(len(xyz)), np.zeros(len(xyz), bool)
+        r_own[own], ok_own[own] = _plane_residuals(
+            np.einsum("nij,nj->ni", fine["R"][own], xyz[own]) + fine["t"][own], tree, tgt,
+            tgt_normals, inlier_distance)
+        for b in range(len(levels) - 1, a, -1):          # the coarsest first
+            coarse = per_level[b]
+            v = np.flatnonzero(left & coarse["valid"])
+            if len(v) == 0:
+                continue
+            key = fine["patch"][v] * (int(coarse["patch"].max()) + 2) + coarse["patch"][v]
+            _, first, g = np.unique(key, return_index=True, return_inverse=True)
+            g, n = g.ravel(), len(first)
+            r_c, ok_c = _plane_residuals(apply(coarse["R"][v[first]], coarse["t"][v[first]], g,
+                                               xyz[v]), tree, tgt, tgt_normals, inlier_distance)
+            r_f, ok_f = r_own[v], ok_own[v]
+            excess = np.bincount(g, np.where(ok_c, r_c * r_c, tau2)
+                                 - np.where(ok_f, r_f * r_f, tau2), minlength=n)
+            m = np.bincount(g, ok_f, minlength=n)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                var = np.bincount(g, r_f * r_f, minlength=n) / (m - 6)
+            row[v] = np.arange(len(v))
+            near = neighbours[v]
+            nb = row[np.where((near >= 0) & (near < len(xyz)), near, len(xyz))]
+            row[v] = -1
+            at = np.maximum(nb, 0)
+            inflation = window_inflation(g, r_f, r_f[at], (nb >= 0) & ok_f[:, None] & ok_f[at]
+                                         & (g[at] == g[:, None]), var, n)
+            with np.errstate(invalid="ignore"):
+                same = excess <= CHI2_6_95 * var * inflation
+            take = v[same[g]]
+            out[take] = levels[b]
+            left[take] = False
+    return out
 
 
 def local_motion_selection(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarray,
@@ -73,7 +149,6 @@ def local_motion_selection(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarra
     reference
         The reference residual used.
     """
-    from .groups import argmin_by
 
     n = len(xyz)
     k = min(n_candidates, neighbours.shape[1])
@@ -237,7 +312,6 @@ def fill_motions(xyz: np.ndarray, neighbours: np.ndarray, R: np.ndarray, t: np.n
     np.ndarray
         (V,) index of the voxel whose motion each voxel takes (itself where none).
     """
-    from .groups import argmin_by, rank_in_group
 
     n = len(xyz)
     take = np.arange(n)

@@ -25,7 +25,8 @@ from .coarse3d import PointMatches, feature_matches
 from .descriptors import make_descriptor
 from .epoch import Epoch, TileMatches, prepare_epoch
 from .fine import apply
-from .integrate import integrate_levels, local_least, motion_key, select_locally
+from .integrate import (integrate_levels, local_least, motion_key, prefer_coarser,
+                        select_locally)
 from .levels import VOXEL_FIELDS, estimate_level, no_motions, sample_draws
 from .normal_distance import cylinder_distance, cylinder_normals
 from .uncertainty import MotionCovariance, calibrated, disagreement, local_scatter
@@ -147,6 +148,9 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
     for name, seconds in times.items():
         timer.add(name, seconds)
     chosen_v = integrate_levels([r["valid"] for r in per_level], tuple(cfg.levels))
+    chosen_v = prefer_coarser(chosen_v, per_level, tuple(cfg.levels), src.ds.xyz,
+                              src.neighbours, tree, tgt.ds.xyz, tgt.normals,
+                              cfg.fine.inlier_factor * voxel)
     nv = len(src.ds)
     # the chosen motion of every voxel and what supports it (the keys of a level's result)
     vox = no_motions(nv)

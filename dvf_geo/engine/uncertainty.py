@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 
 from ..dimensions import CHI2_6_95, CHI2_95, DETERMINED_LIMIT, FREE_VARIANCE, within_95
 from .fine import LOCAL_MIN_SCATTER
-from .groups import expand_groups, group_outer_sums
+from .groups import expand_groups, group_outer_sums, window_inflation
 from .sampling import local_reach
 
 #: Relative size of an information eigenvalue below which its direction counts as free.
@@ -147,14 +147,8 @@ class MotionCovariance:
             return np.ones(n)
         r_all, ok_all = np.zeros(V + 1), np.zeros(V + 1, bool)
         r_all[vox], ok_all[vox] = r, ok
-        g = self.group[vox]
-        same = ok[:, None] & ok_all[nb] & same
-        prod = np.where(same, r[:, None] * r_all[nb], 0.0)
-        pairs = np.bincount(g, same.sum(1), minlength=n)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            rho = np.bincount(g, prod.sum(1), minlength=n) / (pairs * var)
-        rho = np.clip(np.nan_to_num(rho), 0.0, 1.0)
-        return 1.0 + nb.shape[1] * rho
+        return window_inflation(self.group[vox], r, r_all[nb], ok[:, None] & ok_all[nb] & same,
+                                var, n)
 
     def _held_anchors(self, anchors, R: np.ndarray, t: np.ndarray):
         """The anchors (lifted image matches ``p`` → ``q`` of the motions ``motion``) of

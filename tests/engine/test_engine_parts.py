@@ -223,6 +223,57 @@ def test_level_integration_priority():
     assert integrate_levels([v1, v2, v3], (1, 2, 3)).tolist() == [1, 2, 3, 0]
 
 
+def _two_level_scene(rng, step: float):
+    """A bumpy surface whose right half moves ``step`` farther than its left, both halves
+    a level-1 patch, the whole a level-2 patch, each motion fitted by ICP to its points."""
+    from dvf_geo.engine.partition import local_planes
+
+    gx, gy = np.meshgrid(np.arange(60) * 0.1, np.arange(30) * 0.1)
+    z = 0.15 * np.sin(gx * 2.1) * np.cos(gy * 1.7) + 0.05 * np.sin(gx * gy)
+    src = np.column_stack([gx.ravel(), gy.ravel(), z.ravel()])
+    right = src[:, 0] >= 3.0
+    R0, t0 = _rot([0.2, 0.1, 1.0], np.radians(2.0)), np.array([0.30, -0.10, 0.05])
+    tgt = src @ R0.T + t0 + rng.normal(0, 0.003, src.shape)
+    tgt[right] += [0.0, 0.0, step]
+    tree, normals = cKDTree(tgt), local_planes(tgt, 12)[1]
+    half = right.astype(np.int64)
+    start_R, start_t = np.stack([R0, R0]), np.stack([t0, t0])
+    Rf, tf, _, _ = icp(src, half, start_R, start_t, tree, tgt, 20, 0.3, 0.1, normals)
+    Rc, tc, _, _ = icp(src, np.zeros(len(src), np.int64), R0[None], t0[None], tree, tgt, 20,
+                       0.3, 0.1, normals)
+    n = len(src)
+    fine = {"valid": np.ones(n, bool), "patch": half, "R": Rf[half], "t": tf[half],
+            "anchored": np.zeros(n, bool)}
+    coarse = {"valid": np.ones(n, bool), "patch": np.zeros(n, np.int64),
+              "R": np.repeat(Rc, n, axis=0), "t": np.repeat(tc, n, axis=0),
+              "anchored": np.zeros(n, bool)}
+    neighbours = cKDTree(src).query(src, k=9)[1][:, 1:]
+    return src, neighbours, tree, tgt, normals, fine, coarse
+
+
+@pytest.mark.parametrize("step", [0.0, 0.08])
+def test_prefer_coarser_where_the_data_do_not_ask_for_the_finer_motion(step):
+    """One rigid motion under both halves: their own fits only fit the noise, the coarser
+    patch's motion is taken; the right half moved apart: each half keeps its own; a finer
+    motion anchored by images keeps it."""
+    from dvf_geo.engine.integrate import prefer_coarser
+
+    src, neighbours, tree, tgt, normals, fine, coarse = _two_level_scene(
+        np.random.default_rng(4), step)
+    chosen = np.ones(len(src), np.uint8)
+    out = prefer_coarser(chosen, [fine, coarse], (1, 2), src, neighbours, tree, tgt, normals,
+                         0.1)
+    assert (out == (2 if step == 0 else 1)).all()
+    fine["anchored"][:] = True
+    out = prefer_coarser(chosen, [fine, coarse], (1, 2), src, neighbours, tree, tgt, normals,
+                         0.1)
+    assert (out == 1).all()
+    coarse["valid"][:] = False                       # an invalid coarser motion: never
+    fine["anchored"][:] = False
+    assert (prefer_coarser(chosen, [fine, coarse], (1, 2), src, neighbours, tree, tgt, normals,
+                           0.1) == 1).all()
+
+
 def test_config_defaults_toml_and_errors(tmp_path):
     cfg = RunConfig()
     assert cfg.max_displacement == 10.0 and cfg.levels == (1, 2, 3)
