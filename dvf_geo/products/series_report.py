@@ -148,7 +148,9 @@ def write_series_report(path: str | os.PathLike, field: SeriesField, info: dict,
     closure = [["points tested", c["tested"]], ["failed at 95 %", c["failed"]],
                ["passed (share)", c["passed_share"]],
                ["shared-epoch share ρ (estimated)", info["shared_share"]],
-               ["variance factor s² of the pairs (estimated)", info["variance_factor"]],
+               ["variance factor s² of the pairs (from the closures)",
+                info.get("closure_variance_factor", info["variance_factor"])],
+               ["variance factor s² applied (at least 1)", info["variance_factor"]],
                ["velocity vectors", counts["velocity"]["vectors"]],
                ["significant velocities", counts["velocity"]["significant"]]]
     sig = field.epoch(field.n)["sig"] > 0

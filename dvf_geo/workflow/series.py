@@ -362,7 +362,12 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
                 out, records, cloud.xyz, n)
         times = spec.times()
         with timer.stage("adjust"):
-            share, factor = estimate_components(d, cov, pairs, times)
+            share, closures = estimate_components(d, cov, pairs, times)
+            # the closures fix the factor only where it widens: an error that grows with
+            # the displacement (a rigid motion on strained ground) is the same in the
+            # direct and the chained estimates and cancels in their closure, so tight
+            # closures do not show the pairs' covariances to be too wide
+            factor = max(1.0, closures)
             weak = records[(0, 1)]["mean_resolution_m"] ** 2
             traj = fill_free(adjust(d, cov * factor, pairs, times, share), direct, weak)
             traj = scale(traj, local_factor(cloud.xyz, traj))
@@ -386,6 +391,7 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
                 "pairs_computed": sum(r["status"] == "computed" for r in records.values()),
                 "execution": execution,
                 "shared_share": share, "variance_factor": factor,
+                "closure_variance_factor": closures,
                 "consecutive_reached": reached,
                 "counts": counts, "gpkg": gpkg, "timings_s": timer.to_dict(),
                 "memory_estimate_bytes": need,

@@ -66,6 +66,8 @@ def test_products_and_their_dimensions(done, scene):
     c = info["counts"]["closure"]
     assert c["tested"] > 0.5 * len(cloud) and c["passed_share"] > 0.85
     assert 0.0 <= info["shared_share"] <= 0.9
+    # the closures widen the pairs' covariances, never narrow them
+    assert info["variance_factor"] == max(1.0, info["closure_variance_factor"])
 
 
 def test_cumulative_field_is_as_accurate_as_the_direct_pair(done, scene):
