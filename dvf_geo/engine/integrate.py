@@ -91,9 +91,11 @@ def prefer_coarser(chosen: np.ndarray, per_level: list[dict], levels: tuple[int,
             r_f, ok_f = r_own[v], ok_own[v]
             excess = np.bincount(g, np.where(ok_c, r_c * r_c, tau2)
                                  - np.where(ok_f, r_f * r_f, tau2), minlength=n)
+            # the finer fit's residual variance (none left to it at six inliers or fewer:
+            # then nothing asks for it)
             m = np.bincount(g, ok_f, minlength=n)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                var = np.bincount(g, r_f * r_f, minlength=n) / (m - 6)
+            var = np.full(n, np.inf)
+            var[m > 6] = np.bincount(g, r_f * r_f, minlength=n)[m > 6] / (m[m > 6] - 6)
             row[v] = np.arange(len(v))
             near = neighbours[v]
             nb = row[np.where((near >= 0) & (near < len(xyz)), near, len(xyz))]
