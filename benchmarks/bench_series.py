@@ -132,7 +132,7 @@ def evaluate_series(scene: Path, out: Path, info: dict) -> dict:
     return {"per_epoch": per_epoch, "closure_passed": c["passed_share"],
             "closure_tested": c["tested"], "shared_share": info["shared_share"],
             "variance_factor": info["variance_factor"],
-            "closure_variance_factor": info.get("closure_variance_factor")}
+            "closure_variance_factor": info["closure_variance_factor"]}
 
 
 def _normal_scores(cloud, direct_cloud, truth, res, i) -> dict:

@@ -149,7 +149,7 @@ def write_series_report(path: str | os.PathLike, field: SeriesField, info: dict,
                ["passed (share)", c["passed_share"]],
                ["shared-epoch share ρ (estimated)", info["shared_share"]],
                ["variance factor s² of the pairs (from the closures)",
-                info.get("closure_variance_factor", info["variance_factor"])],
+                info["closure_variance_factor"]],
                ["variance factor s² applied (at least 1)", info["variance_factor"]],
                ["velocity vectors", counts["velocity"]["vectors"]],
                ["significant velocities", counts["velocity"]["significant"]]]

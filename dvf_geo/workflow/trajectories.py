@@ -293,9 +293,8 @@ def _solve(normal: np.ndarray, rhs: np.ndarray):
 
 def _normal_equations(w: _Gram, share: float, with_logdet: bool = False):
     """AᵀR⁻¹A, AᵀR⁻¹y, yᵀR⁻¹y and log|R| (None unless ``with_logdet``) of the chunk's GLS
-    problems at ``share`` ρ, by
-    Woodbury: R⁻¹ = (I - αG(I + αGᵀG)⁻¹Gᵀ)/(1-ρ), α = ρ/(2(1-ρ)), one solve with
-    I + αGᵀG (3(n+1) rows, fewer than R's 3m) per point."""
+    problems at ``share`` ρ, by Woodbury: R⁻¹ = (I - αG(I + αGᵀG)⁻¹Gᵀ)/(1-ρ),
+    α = ρ/(2(1-ρ)), one solve with I + αGᵀG (3(n+1) rows, fewer than R's 3m) per point."""
     c = 1.0 / (1.0 - share)
     logdet = w.rows * np.log1p(-share) if with_logdet else None
     if share == 0:
