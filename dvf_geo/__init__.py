@@ -15,7 +15,14 @@ The public API, importable from here (the heavier parts load on first use):
 The layers, bottom up, are described in ``docs/architecture.md``.
 """
 
+import os
 from importlib import import_module
+
+# OpenMP threads that wait for work sleep instead of spinning (unless told otherwise): the
+# parallel regions (cut pursuit, FPFH) of two Dask workers on two cores otherwise burn each
+# other's time spinning (two concurrent partitions: 10.3 s -> 9.1 s; one alone: no slower).
+# Set before any OpenMP runtime loads; the results do not depend on it.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from .config import RunConfig, load_config
 from .errors import DvfGeoError

@@ -57,3 +57,22 @@ def test_planes_and_cylinders_split_over_threads_are_unchanged(monkeypatch):
     assert np.isfinite(one[2]).mean() > 0.9
     for x, y in zip(one, two, strict=True):
         np.testing.assert_array_equal(x, y)
+
+
+def test_idle_openmp_threads_sleep_unless_the_user_says_otherwise():
+    """dvf_geo makes idle OpenMP threads wait passively (two workers on two cores would
+    otherwise spin on each other's time), and passes it to Dask workers; a user's own
+    OMP_WAIT_POLICY stands."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import os, dvf_geo; from dvf_geo.workflow import cluster; "
+            "print(os.environ['OMP_WAIT_POLICY'], cluster._WAIT)")
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, check=True).stdout.split()
+    assert out == ["PASSIVE", "PASSIVE"]
+    out = subprocess.run([sys.executable, "-c", code], env=env | {"OMP_WAIT_POLICY": "ACTIVE"},
+                         capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["ACTIVE", "ACTIVE"]

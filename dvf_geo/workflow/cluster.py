@@ -58,6 +58,11 @@ class TileProgress:
 _OMP = os.environ.get("OMP_NUM_THREADS") or str(os.cpu_count() or 1)
 
 
+#: How idle OpenMP threads wait (``dvf_geo`` sets PASSIVE unless told otherwise): workers
+#: share the cores, and spinning threads would take them from each other.
+_WAIT = os.environ.get("OMP_WAIT_POLICY", "PASSIVE")
+
+
 def omp_threads() -> str:
     """The OpenMP thread count of this process (``OMP_NUM_THREADS`` or the cores)."""
     return _OMP
@@ -77,12 +82,14 @@ def local_cluster(workers: int, memory_limit: str = "auto"):
 
     # a worker holds only the task it runs (saturation 1): a worker that dies then counts
     # against that task alone, not against the tiles queued behind it
-    with dask.config.set({"distributed.nanny.pre-spawn-environ.OMP_NUM_THREADS": _OMP,
+    env = {"OMP_NUM_THREADS": _OMP, "OMP_WAIT_POLICY": _WAIT}
+    with dask.config.set({**{f"distributed.nanny.pre-spawn-environ.{k}": v
+                             for k, v in env.items()},
                           "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
                           "distributed.scheduler.worker-saturation": 1.0}):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                             memory_limit=memory_limit, dashboard_address=":0",
-                            silence_logs=logging.ERROR, env={"OMP_NUM_THREADS": _OMP})
+                            silence_logs=logging.ERROR, env=env)
 
 
 def connect(workers: int | None, scheduler: str | None, memory_limit: str = "auto"):
