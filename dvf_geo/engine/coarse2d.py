@@ -92,12 +92,13 @@ def _pose_offset(P: np.ndarray, Q: np.ndarray, uv_t: np.ndarray, view: View, geo
     it: around each lifted source point, a small ICP of the source surface onto the
     target (started at the lifted motion) gives the motion the shapes agree on; where the
     surface is distinct (not flat), the target pixel of that motion differs from the
-    matched pixel by the offset. Returns the median (dx, dy) or (0, 0).
+    matched pixel by the offset. Returns the median (dx, dy), or None where fewer than 20
+    lifted points lie on distinct surface (the offset cannot be measured).
     """
     from .fine import ambiguity, apply, icp
 
     if len(P) < 20:
-        return np.zeros(2)
+        return None
     sub = rng.choice(len(P), min(len(P), max_samples), replace=False)
     k = min(32, len(geo.src_xyz))
     _, nb = geo.src_tree.query(P[sub], k=k)
@@ -109,7 +110,7 @@ def _pose_offset(P: np.ndarray, Q: np.ndarray, uv_t: np.ndarray, view: View, geo
                     geo.tgt_xyz, geo.tgt_normals, 1.5 * v, 1.5 * v)
     good = (frac >= 0.7) & (amb >= 2.0)
     if good.sum() < 20:
-        return np.zeros(2)
+        return None
     uv_geo = project(apply(R, t, np.arange(m), P[sub]), view.camera, view.pose).uv
     off = np.nanmedian(uv_t[sub][good] - uv_geo[good], axis=0)
     return np.where(np.isfinite(off), off, 0.0)
@@ -203,7 +204,11 @@ def lifted_matches(pairs: list[CropPair], src_images: ImageSet, tgt_images: Imag
         ok = (i >= 0) & (j >= 0)
         if correct_poses:
             off = _pose_offset(P[ok], Q[ok], uv_t[ok], tv, geo, rng)
-            offsets[f"{sv.name}->{tv.name}"] = np.round(off, 2).tolist()
+            offsets[f"{sv.name}->{tv.name}"] = None if off is None else np.round(off, 2).tolist()
+            if off is None:
+                # an unmeasured offset of a few pixels shifts all of the pair's lifted
+                # motions alike, and they would anchor flat ground with it: not used
+                continue
             if np.any(off != 0):
                 j, Q = lifter(tv, tgt_xyz, tgt_normals)(uv_t - off, pixel_threshold)
                 ok = (i >= 0) & (j >= 0)

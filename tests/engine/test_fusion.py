@@ -131,6 +131,22 @@ def test_pose_offset_is_measured_against_the_geometry(tiny_scene):
     np.testing.assert_allclose(off, off_true, atol=0.5)
 
 
+def test_pose_offset_is_not_measured_on_flat_ground():
+    """A plane shows no offset of its image's pose: None (the pair's matches then anchor
+    nothing), not an offset of zero."""
+    xyz, view = _flat_scene()
+    nrm = _normals_up(len(xyz))
+    geo = _Geometry(xyz, nrm, xyz, nrm, cKDTree(xyz), 0.25)
+    lift = _Lifter(view, xyz, nrm, 0.25)
+    uv_s = view.uv[np.flatnonzero(view.visible)[::7]]
+    i, P = lift(uv_s, 3.0)
+    j, Q = lift(uv_s + [2.0, -1.5], 3.0)
+    ok = (i >= 0) & (j >= 0)
+    assert ok.sum() > 100
+    assert _pose_offset(P[ok], Q[ok], uv_s[ok] + [2.0, -1.5], view, geo,
+                        np.random.default_rng(0)) is None
+
+
 def test_patch_votes_need_the_minimum():
     lab_s = np.array([0, 0, 0, 1, 1])
     lab_t = np.array([5, 5, 6, 7])
@@ -176,11 +192,20 @@ def test_fusion_run_uses_the_images(tiny_scene, tmp_path):
     stats = info["tiles"][0]["stats"]
     assert stats["images"]["kept"] > 50 and stats["images"]["crop_pairs"] >= 1
     assert "image_matching" in info["timings_s"]
-    cloud, d, level = read_dvf(tmp_path / "f" / "displacements.laz")
-    assert cloud.dims["DVFImage"].sum() > 0                # some motions anchored by images
+    # the pose offsets measured where the relief shows them; an image pair where it does
+    # not (None) lifts nothing: its unknown offset would bias every one of its motions
+    offsets = stats["images"]["pose_offsets_px"]
+    assert any(v is not None for v in offsets.values())
     rj = json.loads((tmp_path / "f" / "run.json").read_text())
     assert rj["images"]["source"]["images"] == len(_images(tiny_scene).model.images)
     assert rj["config"]["images"]["matcher"] == "sift"
+    # with every pair used as it is (no offsets measured), flat patches are anchored
+    loose = run(tiny_scene / "source.laz", tiny_scene / "target.laz", tmp_path / "g",
+                from_dict({"images": {**FAST["images"], "correct_poses": False}}),
+                **_run_args(tiny_scene))
+    assert loose["tiles"][0]["stats"]["images"]["lifted"] > stats["images"]["lifted"]
+    cloud, d, level = read_dvf(tmp_path / "g" / "displacements.laz")
+    assert cloud.dims["DVFImage"].sum() > 0                # some motions anchored by images
 
 
 def test_2d_and_3d_modes(tiny_scene, tmp_path):
