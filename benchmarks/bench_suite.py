@@ -12,7 +12,9 @@ The halves are fixed before any tuning and never change: **odd seeds are the eva
 half, even seeds the development half** (:func:`half`). Tune on ``--half dev`` only.
 
 Each scene is run with ``dvf`` (3d) and the baselines (c2c, m3c2 with normal radius 10 and
-cylinder radius 5 mean resolutions, piecewise-icp), all with the maximum displacement
+cylinder radius 5 mean resolutions, piecewise-icp), and on request with ``dvf-fusion``
+(fusion mode: the random scenes are then simulated with their images, the same points; the
+lone-star splits have no images and are left out of it), all with the maximum displacement
 max(2 m, 1.5 x the largest true displacement), and scored by :func:`evaluate`. Results are
 cached per scene and method (``OUT/results``), so an interrupted suite resumes. Prints
 Markdown: per region, the median and the worst decile (10th percentile over scenes) of the
@@ -41,7 +43,9 @@ from dvf_geo.products.evaluate import evaluate
 from dvf_geo.simulate import simulate
 from dvf_geo.workflow.run import run
 
-METHODS = ("dvf", "m3c2", "c2c", "piecewise-icp")
+METHODS = ("dvf", "m3c2", "c2c", "piecewise-icp", "dvf-fusion")
+#: What runs without ``--methods``.
+DEFAULT_METHODS = METHODS[:4]
 #: Scores reported per method (means over scenes, and the worst scene).
 SCENE_SCORES = ("accurate_coverage", "wrong", "confidently_wrong", "calibration")
 
@@ -112,12 +116,16 @@ def score(scene: Path, name: str, method: str, out: Path) -> dict:
     if cache.exists():
         return json.loads(cache.read_text())
     maxd = max_displacement(scene)
+    fusion = method == "dvf-fusion"
     cfg: RunConfig = m3c2_config(scene, maxd) if method == "m3c2" else \
-        load_config(None, max_displacement=maxd, mode="3d")
+        load_config(None, max_displacement=maxd, mode="fusion" if fusion else "3d")
+    images = {f"{e}_{k}": scene / k / e for e in ("source", "target")
+              for k in ("images", "cameras")} if fusion else {}
     folder = out / "runs" / name / method
     t0 = time.perf_counter()
-    info = run(scene / "source.laz", scene / "target.laz", folder, cfg, method=method,
-               overwrite=True, log=lambda m: None)
+    info = run(scene / "source.laz", scene / "target.laz", folder, cfg,
+               method="dvf" if fusion else method, overwrite=True, log=lambda m: None,
+               **images)
     wall = time.perf_counter() - t0
     report = evaluate(folder / "displacements.laz", scene)
     report["time"] = {"wall_s": wall, "points": info["counts"]["source_points"],
@@ -175,20 +183,23 @@ def main() -> None:
     ap.add_argument("--random", type=int, default=30, help="random scenes (seeds 0..N-1)")
     ap.add_argument("--lone-star", type=int, default=6, help="lone-star splits (seeds 0..K-1)")
     ap.add_argument("--half", choices=("dev", "eval", "all"), default="dev")
-    ap.add_argument("--methods", nargs="*", default=list(METHODS), choices=METHODS)
+    ap.add_argument("--methods", nargs="*", default=list(DEFAULT_METHODS), choices=METHODS)
     ap.add_argument("--out", type=Path, default=Path("bench_suite"))
     a = ap.parse_args()
     scenes = [(f"random-{s}", s, "random") for s in range(a.random)] + \
         [(f"lone-star-{s}", s, "lone-star") for s in range(a.lone_star)]
     scenes = [x for x in scenes if a.half == "all" or half(x[1]) == a.half]
     results: dict[str, dict[str, dict]] = {}
+    images = "dvf-fusion" in a.methods
     for name, seed, kind in scenes:
         folder = a.out / "scenes" / name
-        if kind == "random" and not (folder / "truth.laz").exists():
-            simulate(folder, "random", seed, overwrite=True, images=False)
+        if kind == "random" and not ((folder / "truth.laz").exists()
+                                     and (folder / "images").exists() >= images):
+            simulate(folder, "random", seed, overwrite=True, images=images)
         elif kind == "lone-star":
             lone_star_split(folder, seed)
-        results[name] = {m: score(folder, name, m, a.out) for m in a.methods}
+        results[name] = {m: score(folder, name, m, a.out) for m in a.methods
+                         if m != "dvf-fusion" or kind == "random"}
         dvf = results[name].get("dvf", {}).get("overall", {})
         print(f"<!-- {name}: dvf accurate {dvf.get('accurate_coverage')}, "
               f"wrong {_wrong(dvf) if dvf else None} -->", flush=True)
