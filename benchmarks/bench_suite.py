@@ -193,8 +193,8 @@ def main() -> None:
     images = "dvf-fusion" in a.methods
     for name, seed, kind in scenes:
         folder = a.out / "scenes" / name
-        if kind == "random" and not ((folder / "truth.laz").exists()
-                                     and (folder / "images").exists() >= images):
+        ready = (folder / "truth.laz").exists() and ((folder / "images").exists() or not images)
+        if kind == "random" and not ready:
             simulate(folder, "random", seed, overwrite=True, images=images)
         elif kind == "lone-star":
             lone_star_split(folder, seed)

@@ -84,7 +84,7 @@ def _crop(img: np.ndarray, win: tuple[int, int, int, int]) -> np.ndarray:
 
 
 def _pose_offset(P: np.ndarray, Q: np.ndarray, uv_t: np.ndarray, view: View, geo: "_Geometry",
-                 rng: np.random.Generator, max_samples: int = 1500) -> np.ndarray:
+                 rng: np.random.Generator, max_samples: int = 1500) -> np.ndarray | None:
     """Systematic pixel offset of a target image relative to its source image.
 
     Camera poses off by a few pixels shift every lifted point along the surface, which
