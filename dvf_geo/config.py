@@ -226,8 +226,9 @@ class ImagesConfig:
     #: distance (pixels), then the surface point of its ray.
     pixel_threshold: float = 5.0
     #: Measure each image pair's systematic pixel offset (camera poses off by a few
-    #: pixels) against the geometry and remove it before lifting; a pair whose offset
-    #: cannot be measured (too little distinct relief) is then not used.
+    #: pixels) against the geometry and remove it before lifting, its uncertainty kept in
+    #: the anchored motions' covariance; a pair whose offset cannot be measured (too little
+    #: distinct relief) is then not used.
     correct_poses: bool = True
     #: Keep lifted matches whose motion is within this many voxels of the median motion
     #: of their 8 nearest matches (wrong image matches go where no neighbour goes); 0: all.

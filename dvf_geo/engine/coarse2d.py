@@ -18,6 +18,7 @@ from scipy.spatial import cKDTree
 
 from ..camera import pixel_to_ray, project
 from ..config import RunConfig
+from ..dimensions import CHI2_95
 from .views import CropPair, ImageSet, View, crop_pairs, select_images
 
 if TYPE_CHECKING:
@@ -33,19 +34,28 @@ class LiftedMatches:
     p: np.ndarray      # (M, 3) source surface point (local frame)
     q: np.ndarray      # (M, 3) target surface point
     score: np.ndarray  # (M,) matcher confidence
+    #: (M, 3, 3) covariance (m²) that the image pair's pose offset, as measured, leaves in
+    #: ``q``: shared by the pair's matches (None: zero, the poses taken as exact)
+    pose: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.pose is None:
+            self.pose = np.zeros((len(self.src), 3, 3))
 
     def __len__(self) -> int:
         return len(self.src)
 
     def subset(self, keep: np.ndarray) -> LiftedMatches:
         """The matches selected by a mask or index array."""
-        return LiftedMatches(self.src[keep], self.tgt[keep], self.p[keep], self.q[keep],
-                             self.score[keep])
+        return LiftedMatches(*(getattr(self, f)[keep] for f in _FIELDS))
 
     @classmethod
     def empty(cls) -> LiftedMatches:
         e = np.zeros(0, np.int64)
         return cls(e, e, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+
+
+_FIELDS = ("src", "tgt", "p", "q", "score", "pose")
 
 
 class _Lifter:
@@ -66,16 +76,39 @@ class _Lifter:
         ok = np.isfinite(d)
         i = self.idx[j[ok]]
         out[ok] = i
-        p, n = self.xyz[i], self.normals[i]
-        c, r = pixel_to_ray(uv[ok], self.view.camera, self.view.pose)
-        dn = np.einsum("ij,ij->i", r, n)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            s = np.einsum("ij,ij->i", p - c, n) / dn
-        hit = c + s[:, None] * r
+        p = self.xyz[i]
+        hit, dn = self._plane_hit(uv[ok], i)
         good = (np.abs(dn) > 0.2) & np.isfinite(hit).all(axis=1) \
             & (np.linalg.norm(hit - p, axis=1) <= 2.0 * self.voxel)
         X[ok] = np.where(good[:, None], hit, p)
         return out, X
+
+    def _plane_hit(self, uv: np.ndarray, i: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where each pixel's ray meets the tangent plane of point ``i``, and the cosine
+        between the ray and the plane's normal."""
+        p, n = self.xyz[i], self.normals[i]
+        c, r = pixel_to_ray(uv, self.view.camera, self.view.pose)
+        dn = np.einsum("ij,ij->i", r, n)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = np.einsum("ij,ij->i", p - c, n) / dn
+        return c + s[:, None] * r, dn
+
+    def jacobian(self, uv: np.ndarray, i: np.ndarray) -> np.ndarray:
+        """(M, 3, 2): how far the surface point of each pixel moves per pixel along u and
+        v, on the tangent plane of its point ``i`` (the ground sampling of the view there;
+        a ray that grazes the plane is taken at 0.2 of its normal, as the lift does)."""
+        if len(uv) == 0:
+            return np.zeros((0, 3, 2))
+        hit, dn = self._plane_hit(uv, i)
+        cols = [self._plane_hit(uv + e, i)[0] - hit for e in np.eye(2)]
+        J = np.stack(cols, axis=-1) * np.minimum(1.0, np.abs(dn) / 0.2)[:, None, None]
+        return np.where(np.isfinite(J), J, 0.0)
+
+
+#: Resamples of the bootstrap that gives a pose offset's uncertainty.
+BOOTSTRAP = 200
+#: The most times a pose offset is measured again from the pixels it corrects.
+POSE_ROUNDS = 4
 
 
 def _crop(img: np.ndarray, win: tuple[int, int, int, int]) -> np.ndarray:
@@ -83,8 +116,66 @@ def _crop(img: np.ndarray, win: tuple[int, int, int, int]) -> np.ndarray:
     return img[y0:y1, x0:x1]
 
 
+@dataclass
+class PoseOffset:
+    """The systematic pixel offset of a target image relative to its source image, as a
+    small rotation of the camera: a shift (pan, tilt) and a turn about the image centre
+    (roll) about the principal point c, d(u, v) = (a_u - ω (v - c_v), a_v + ω (u - c_u));
+    ``cov`` the (3, 3)
+    covariance of (a_u, a_v, ω) (px², a bootstrap of the robust fit)."""
+
+    params: np.ndarray
+    cov: np.ndarray
+    centre: np.ndarray
+
+    @staticmethod
+    def design(uv: np.ndarray, centre: np.ndarray) -> np.ndarray:
+        """(M, 2, 3): the offset at each pixel by (a_u, a_v, ω)."""
+        X = np.zeros((len(uv), 2, 3))
+        X[:, 0, 0] = X[:, 1, 1] = 1.0
+        X[:, 0, 2], X[:, 1, 2] = -(uv[:, 1] - centre[1]), uv[:, 0] - centre[0]
+        return X
+
+    def at(self, uv: np.ndarray) -> np.ndarray:
+        """(M, 2) offset at each pixel."""
+        return self.design(uv, self.centre) @ self.params
+
+    def cov_at(self, uv: np.ndarray) -> np.ndarray:
+        """(M, 2, 2) covariance of the offset at each pixel."""
+        X = self.design(uv, self.centre)
+        return X @ self.cov @ X.transpose(0, 2, 1)
+
+    def summary(self) -> dict:
+        """For run.json: the shift at the centre and the roll, with their standard errors."""
+        sd = np.sqrt(np.diag(self.cov))
+        return {"shift_px": np.round(self.params[:2], 2).tolist(),
+                "roll_mrad": round(float(self.params[2]) * 1e3, 3),
+                "shift_sd_px": np.round(sd[:2], 2).tolist(),
+                "roll_sd_mrad": round(float(sd[2]) * 1e3, 3)}
+
+
+def _robust_offset(X: np.ndarray, d: np.ndarray, focal: float, rounds: int = 3) -> np.ndarray:
+    """Least-squares (a_u, a_v, ω) of the offsets ``d`` (M, 2), refitted on the samples
+    within 3 robust standard deviations of the fit. A small rotation of the camera by an
+    angle θ about any axis shifts the image by about ``focal`` θ and turns it by at most
+    θ: the roll ω is held to that scale (a pseudo-observation ω = 0 with the standard
+    deviation |a| / ``focal``), so that samples in one corner of the image do not turn
+    the rest of it."""
+    keep = np.ones(len(d), bool)
+    theta = np.r_[np.median(d, axis=0), 0.0]
+    for _ in range(rounds):
+        r = np.linalg.norm(d - X @ theta, axis=1)
+        sd = 1.4826 * max(float(np.median(r)), 1e-9)
+        keep = r <= 3.0 * sd
+        prior = np.array([[0.0, 0.0, max(np.hypot(*theta[:2]), 1.0) / focal]])
+        A = np.vstack([X[keep].reshape(-1, 3), np.sqrt(keep.sum()) * sd / prior[0, 2]
+                       * np.array([[0.0, 0.0, 1.0]])])
+        theta = np.linalg.lstsq(A, np.r_[d[keep].ravel(), 0.0], rcond=None)[0]
+    return theta
+
+
 def _pose_offset(P: np.ndarray, Q: np.ndarray, uv_t: np.ndarray, view: View, geo: "_Geometry",
-                 rng: np.random.Generator, max_samples: int = 1500) -> np.ndarray | None:
+                 rng: np.random.Generator, max_samples: int = 1500) -> PoseOffset | None:
     """Systematic pixel offset of a target image relative to its source image.
 
     Camera poses off by a few pixels shift every lifted point along the surface, which
@@ -92,8 +183,9 @@ def _pose_offset(P: np.ndarray, Q: np.ndarray, uv_t: np.ndarray, view: View, geo
     it: around each lifted source point, a small ICP of the source surface onto the
     target (started at the lifted motion) gives the motion the shapes agree on; where the
     surface is distinct (not flat), the target pixel of that motion differs from the
-    matched pixel by the offset. Returns the median (dx, dy), or None where fewer than 20
-    lifted points lie on distinct surface (the offset cannot be measured).
+    matched pixel by the offset there. A small rotation of the camera is fitted to those
+    offsets (:class:`PoseOffset`), from at most ``max_samples`` of the matches; None where
+    fewer than 20 lifted points lie on distinct surface (the offset cannot be measured).
     """
     from .fine import ambiguity, apply, icp
 
@@ -109,11 +201,45 @@ def _pose_offset(P: np.ndarray, Q: np.ndarray, uv_t: np.ndarray, view: View, geo
     amb = ambiguity(pts, grp, geo.src_normals[nb].reshape(-1, 3), R, t, geo.tgt_tree,
                     geo.tgt_xyz, geo.tgt_normals, 1.5 * v, 1.5 * v)
     good = (frac >= 0.7) & (amb >= 2.0)
+    uv_geo = project(apply(R, t, np.arange(m), P[sub]), view.camera, view.pose).uv
+    uv, d = uv_t[sub], uv_t[sub] - uv_geo
+    good &= np.isfinite(d).all(axis=1)
     if good.sum() < 20:
         return None
-    uv_geo = project(apply(R, t, np.arange(m), P[sub]), view.camera, view.pose).uv
-    off = np.nanmedian(uv_t[sub][good] - uv_geo[good], axis=0)
-    return np.where(np.isfinite(off), off, 0.0)
+    K = view.camera.K
+    centre, focal = K[:2, 2].copy(), float(np.sqrt(K[0, 0] * K[1, 1]))
+    X, d = PoseOffset.design(uv[good], centre), d[good]
+    boot = np.array([_robust_offset(X[b], d[b], focal)
+                     for b in rng.integers(0, len(d), (BOOTSTRAP, len(d)))])
+    return PoseOffset(_robust_offset(X, d, focal), np.cov(boot, rowvar=False), centre)
+
+
+def _measure_pose(P: np.ndarray, uv_t: np.ndarray, i: np.ndarray, j: np.ndarray,
+                  Q: np.ndarray, lift_t: _Lifter, view: View, geo: "_Geometry",
+                  pixel_threshold: float, rng: np.random.Generator
+                  ) -> tuple[PoseOffset | None, np.ndarray, np.ndarray]:
+    """The target image's :class:`PoseOffset`, and the target points lifted with it.
+
+    The short ICP that measures the offset (:func:`_pose_offset`) slides only part of the
+    way along a surface that is distinct but not sharp, so one measurement falls short of
+    the offset; it is measured again from the pixels it corrects while what is left lies
+    outside its own 95 % region (at most :data:`POSE_ROUNDS` times). The last round's
+    bootstrap is the uncertainty of the sum."""
+    total = None
+    for _ in range(POSE_ROUNDS):
+        ok = (i >= 0) & (j >= 0)
+        uv_c = uv_t if total is None else uv_t - total.at(uv_t)
+        step = _pose_offset(P[ok], Q[ok], uv_c[ok], view, geo, rng)
+        if step is None:
+            return total, j, Q
+        if total is not None:
+            shift, cov = step.params[:2], step.cov[:2, :2]
+            if shift @ np.linalg.pinv(cov) @ shift <= CHI2_95[2]:
+                return PoseOffset(total.params, step.cov, step.centre), j, Q
+            step = PoseOffset(total.params + step.params, step.cov, step.centre)
+        total = step
+        j, Q = lift_t(uv_t - total.at(uv_t), pixel_threshold)
+    return total, j, Q
 
 
 @dataclass
@@ -202,26 +328,30 @@ def lifted_matches(pairs: list[CropPair], src_images: ImageSet, tgt_images: Imag
         i, P = lifter(sv, src_xyz, src_normals)(uv_s, pixel_threshold)
         j, Q = lifter(tv, tgt_xyz, tgt_normals)(uv_t, pixel_threshold)
         ok = (i >= 0) & (j >= 0)
+        pose = None
         if correct_poses:
-            off = _pose_offset(P[ok], Q[ok], uv_t[ok], tv, geo, rng)
-            offsets[f"{sv.name}->{tv.name}"] = None if off is None else np.round(off, 2).tolist()
-            if off is None:
+            lift_t = lifter(tv, tgt_xyz, tgt_normals)
+            measured, j, Q = _measure_pose(P, uv_t, i, j, Q, lift_t, tv, geo, pixel_threshold,
+                                           rng)
+            offsets[f"{sv.name}->{tv.name}"] = None if measured is None else measured.summary()
+            if measured is None:
                 # an unmeasured offset of a few pixels shifts all of the pair's lifted
                 # motions alike, and they would anchor flat ground with it: not used
                 continue
-            if np.any(off != 0):
-                j, Q = lifter(tv, tgt_xyz, tgt_normals)(uv_t - off, pixel_threshold)
-                ok = (i >= 0) & (j >= 0)
+            ok = (i >= 0) & (j >= 0)
+            uv_c = uv_t - measured.at(uv_t)
+            J = np.zeros((len(j), 3, 2))
+            J[ok] = lift_t.jacobian(uv_c[ok], j[ok])
+            pose = J @ measured.cov_at(uv_t) @ J.transpose(0, 2, 1)
         n_lift += int(ok.sum())
         ok &= np.linalg.norm(Q - P, axis=1) <= max_displacement
-        parts.append(LiftedMatches(i, j, P, Q, score).subset(ok))
+        parts.append(LiftedMatches(i, j, P, Q, score, pose).subset(ok))
     stats = {"crop_pairs": len(pairs), "pixel_matches": n_pix, "lifted": n_lift,
-             "pose_offsets_px": offsets}
+             "pose_offsets": offsets}
     if not parts:
         stats["kept"] = 0
         return LiftedMatches.empty(), stats
-    lm = LiftedMatches(*(np.concatenate([getattr(x, f) for x in parts])
-                         for f in ("src", "tgt", "p", "q", "score")))
+    lm = LiftedMatches(*(np.concatenate([getattr(x, f) for x in parts]) for f in _FIELDS))
     if consistency > 0:
         keep = consistent(lm, consistency * voxel)
         lm = lm.subset(keep)

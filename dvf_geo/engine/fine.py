@@ -11,7 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .groups import group_outer_sums
+from ..dimensions import CHI2_95
+from .groups import group_outer_sums, group_sums
 
 #: A direction counts as fixed by a surface only where its normals vary along it by at least
 #: this much (mean of (n·u)² over the points): a flat neighbourhood verifies no in-plane
@@ -186,6 +187,8 @@ class Anchors:
 
     ``p``, ``q`` (A, 3) source and target points, ``group`` (A,) their hypothesis; an
     anchor counts with ``weight`` while its residual is within ``threshold`` (m).
+    ``pose`` (A, 3, 3): the covariance its image pair's pose leaves in ``q`` (m²; None:
+    none).
     """
 
     p: np.ndarray
@@ -193,6 +196,11 @@ class Anchors:
     group: np.ndarray
     weight: float
     threshold: float
+    pose: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.pose is None:
+            self.pose = np.zeros((len(self.p), 3, 3))
 
     def agreement(self, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per hypothesis: anchors within the threshold under (R, t), and all anchors."""
@@ -203,6 +211,30 @@ class Anchors:
 
     def residuals(self, R: np.ndarray, t: np.ndarray) -> np.ndarray:
         return np.linalg.norm(apply(R, t, self.group, self.p) - self.q, axis=1)
+
+    def show_motion(self, held: np.ndarray, R: np.ndarray, t: np.ndarray, R0: np.ndarray,
+                    t0: np.ndarray, centre: np.ndarray, normal: np.ndarray) -> np.ndarray:
+        """Per hypothesis: whether its anchored motion (R, t) moves its patch's ``centre``
+        along the surface (across ``normal``) away from the motion (R0, t0) by more than
+        the 95 % region (χ², 2 directions) of its ``held`` anchors: their images' pose
+        covariance plus their residual variance over their number."""
+        n = len(R)
+        g = self.group[held]
+        count = np.bincount(g, minlength=n)
+        r = apply(R, t, g, self.p[held]) - self.q[held]
+        c = np.maximum(count, 1)[:, None, None]
+        cov = (group_sums(g, self.pose[held], n)
+               + np.bincount(g, np.sum(r * r, 1) / 3, minlength=n)[:, None, None] / c
+               * np.eye(3)) / c
+        u = normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+        P = np.eye(3) - np.einsum("ni,nj->nij", u, u)
+        d = np.einsum("nij,nj->ni", P, apply(R, t, np.arange(n), centre)
+                      - apply(R0, t0, np.arange(n), centre))
+        lam, U = np.linalg.eigh(P @ cov @ P)
+        big = lam > 1e-12 * np.maximum(lam[:, -1:], 1e-300)
+        z = np.einsum("nik,ni->nk", U, d)
+        stat = np.sum(np.where(big, z * z / np.where(big, lam, 1.0), 0.0), axis=1)
+        return (count > 0) & (stat > CHI2_95[2])
 
 
 _AXES = np.eye(3)

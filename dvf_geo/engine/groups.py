@@ -53,6 +53,13 @@ def expand_groups(ptr: np.ndarray, groups: np.ndarray, cap: int | None = None):
     return h, np.repeat(ptr[groups], size) + np.arange(len(h)) - start
 
 
+def group_sums(group: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """(n, ...) sums of ``values`` (Q, ...) per group id in [0, n)."""
+    out = np.zeros((n, *values.shape[1:]))
+    np.add.at(out, group, values)
+    return out
+
+
 def group_outer_sums(group: np.ndarray, rows: np.ndarray, n: int) -> np.ndarray:
     """(n, k, k) sums of the outer products of ``rows`` (Q, k) per group id in [0, n)."""
     k = rows.shape[1]

@@ -187,9 +187,6 @@ def estimate_level(src: Epoch, tgt: Epoch, lab_s: np.ndarray, lab_t: np.ndarray,
         f = flat[ok]
         R[f], t[f], frac[f], rmse[f] = Ra[ok], ta[ok], fa[ok], ra[ok]
         anchored[f] = True
-        # the anchors that hold an anchored motion inform its covariance too
-        held = ok[anchors.group] & (anchors.residuals(Ra, ta) <= anchors.threshold)
-        out["anchors"] = (anchors.p[held], anchors.q[held], flat[anchors.group[held]])
     moved = np.linalg.norm(apply(R, t, np.arange(ns), scorer.centroid) - scorer.centroid, axis=1)
     fits = (frac >= fc.min_inlier_fraction) & (rmse <= fc.max_rmse_factor * v)
     # the typical residual of this level's fits is the noise scale of the data
@@ -208,6 +205,20 @@ def estimate_level(src: Epoch, tgt: Epoch, lab_s: np.ndarray, lab_t: np.ndarray,
                          tree, tgt.ds.xyz, 0, *args[3:])
     least = (fd >= fc.min_inlier_fraction) & (rd <= fc.max_rmse_factor * v) \
         & (rd <= fc.max_rmse_ratio * noise) & (np.linalg.norm(t0, axis=1) <= cfg.max_displacement)
+    if anchors is not None:
+        # the images' motion along the surface stands where it differs from the least
+        # translation by more than their poses' uncertainty allows; elsewhere the least
+        # translation does (flat stable ground is not moved by a pose error)
+        held = ok[anchors.group] & (anchors.residuals(Ra, ta) <= anchors.threshold)
+        shows = anchors.show_motion(held, Ra, ta, Rd[flat], td[flat], scorer.centroid[flat],
+                                    centroids(lab_s, src.normals, ns)[flat])
+        weak = flat[ok & least[flat] & ~shows]
+        anchored[weak] = valid[weak] = False
+        st["anchors_within_pose_error"] = len(weak)
+        held &= anchored[flat][anchors.group]
+        # the anchors that hold an anchored motion inform its covariance too
+        out["anchors"] = (anchors.p[held], anchors.q[held], flat[anchors.group[held]],
+                          anchors.pose[held])
     # - a valid motion that fits no better than it (no smaller truncated sum of squared
     #   residuals) gives way to it: the least change the data ask for
     m = np.bincount(lab_s[vox], minlength=ns)
@@ -279,7 +290,7 @@ class _Scorer:
             la = lab[lifted.src]
             keep = np.flatnonzero(la >= 0)
             keep = keep[np.argsort(la[keep], kind="stable")]
-            self.lifted = (lifted.p[keep], lifted.q[keep])
+            self.lifted = (lifted.p[keep], lifted.q[keep], lifted.pose[keep])
             self.aptr = np.searchsorted(la[keep], np.arange(ns + 1))
 
     def anchors(self, patch: np.ndarray, cap: int | None = 32) -> Anchors | None:
@@ -288,7 +299,7 @@ class _Scorer:
             return None
         h, pos = expand_groups(self.aptr, patch, cap)
         return Anchors(self.lifted[0][pos], self.lifted[1][pos], h, self.anchor_weight,
-                       self.anchor_threshold)
+                       self.anchor_threshold, self.lifted[2][pos])
 
     def score(self, patch, R, t, madd_values) -> None:
         """Refine hypotheses (patch, R, t) by 5 ICP iterations; keep the best per patch."""

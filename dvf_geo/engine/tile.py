@@ -269,13 +269,13 @@ def _adopt(chosen_v: np.ndarray, vox: dict, result: dict, sel: np.ndarray) -> No
 
 def _anchors(per_level: list[dict], levels) -> tuple[np.ndarray, ...] | None:
     """The anchors that hold the levels' anchored motions: source and target points, level
-    and patch of their motion."""
+    and patch of their motion, and the covariance their images' poses leave in them."""
     parts = [(r["anchors"], lev) for r, lev in zip(per_level, levels) if "anchors" in r]
     if not parts:
         return None
     return (np.concatenate([a[0] for a, _ in parts]), np.concatenate([a[1] for a, _ in parts]),
             np.concatenate([np.full(len(a[2]), lev) for a, lev in parts]),
-            np.concatenate([a[2] for a, _ in parts]))
+            np.concatenate([a[2] for a, _ in parts]), np.concatenate([a[3] for a, _ in parts]))
 
 
 def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
@@ -290,7 +290,7 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
     keys = motion_key(np.r_[chosen_v, anchors[2] if anchors else []].astype(np.int64),
                       np.r_[vox["patch"], anchors[3] if anchors else []].astype(np.int64))
     motion = np.where(chosen_v > 0, keys[:len(chosen_v)], -1)
-    held = (anchors[0], anchors[1], keys[len(chosen_v):]) if anchors else None
+    held = (anchors[0], anchors[1], keys[len(chosen_v):], anchors[4]) if anchors else None
     mc = MotionCovariance(src.ds.xyz, src.neighbours, motion, vox["R"], vox["t"], tree,
                           tgt.ds.xyz, tgt.normals, cfg.fine.inlier_factor * v, held)
     # per point (row by row: on two threads where two cores are free)

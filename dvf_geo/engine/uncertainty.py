@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 
 from ..dimensions import CHI2_6_95, CHI2_95, DETERMINED_LIMIT, FREE_VARIANCE, within_95
 from .fine import LOCAL_MIN_SCATTER
-from .groups import expand_groups, group_outer_sums, window_inflation
+from .groups import expand_groups, group_outer_sums, group_sums, window_inflation
 from .sampling import local_reach
 
 #: Relative size of an information eigenvalue below which its direction counts as free.
@@ -151,9 +151,11 @@ class MotionCovariance:
                                 var, n)
 
     def _held_anchors(self, anchors, R: np.ndarray, t: np.ndarray):
-        """The anchors (lifted image matches ``p`` → ``q`` of the motions ``motion``) of
-        this tile's motions: their motion, points and pooled residual variance per axis."""
-        p, q, motion = anchors
+        """The anchors (lifted image matches ``p`` → ``q`` of the motions ``motion``, and
+        the covariance ``pose`` their images' poses leave in ``q``) of this tile's motions:
+        their motion, points, and per motion the square root of the weight of one anchor,
+        (pooled residual variance · I + the mean pose covariance)^-1/2 (n, 3, 3)."""
+        p, q, motion, pose = anchors
         n = len(self.ids)
         if n == 0 or len(p) == 0:
             return None
@@ -163,22 +165,28 @@ class MotionCovariance:
             return None
         ga, p, q = pos[hit], p[hit], q[hit]
         r = np.einsum("nij,nj->ni", R[self.first[ga]], p) + t[self.first[ga]] - q
-        return ga, p, q, max(float(np.mean(r * r)), 1e-8)
+        var = max(float(np.mean(r * r)), 1e-8)
+        count = np.maximum(np.bincount(ga, minlength=n), 1)
+        shared = group_sums(ga, pose[hit], n)
+        lam, U = np.linalg.eigh(var * np.eye(3) + shared / count[:, None, None])
+        return ga, p, q, (U / np.sqrt(lam)[:, None, :]) @ U.transpose(0, 2, 1)
 
     def _anchor_information(self) -> np.ndarray:
         """(n, 6, 6) information of the held anchors about each motion: a point-to-point
-        term per axis, weighted by the anchors' residual variance over their number."""
-        ga, p, q, var = self._held
+        term per anchor, weighted by the anchors' residual variance and their images' pose
+        uncertainty (:meth:`_held_anchors`) over their number."""
+        ga, p, q, root = self._held
         f = self.first[ga]
         # the motions' R, t at their first voxel are those of every voxel of the motion
         a = np.einsum("nij,nj->ni", self._R[f], p) + self._t[f] - self.centre[ga]
-        rows = np.vstack([np.hstack([np.cross(a, np.broadcast_to(e, a.shape))
-                                     / self.scale[ga][:, None], np.broadcast_to(e, a.shape)])
-                          for e in np.eye(3)])
+        # the residual's derivative by the six parameters, whitened by the anchor's weight
+        turn = np.cross(a[:, None, :], np.eye(3)[None]) / self.scale[ga][:, None, None]
+        A = np.concatenate([turn, np.broadcast_to(np.eye(3), (len(a), 3, 3))], axis=2)
+        rows = (root[ga] @ A).reshape(-1, 6)
         # the anchors of one motion share their images' pose errors: together they know the
         # motion about as well as one of them (their residual spread), not N times better
         count = np.maximum(np.bincount(ga, minlength=len(self.ids)), 1)
-        return group_outer_sums(np.tile(ga, 3), rows, len(self.ids)) / (var * count[:, None, None])
+        return group_outer_sums(np.repeat(ga, 3), rows, len(self.ids)) / count[:, None, None]
 
     def _anchor_excess(self, owner: np.ndarray, R_alt: np.ndarray, t_alt: np.ndarray
                        ) -> np.ndarray:
@@ -186,15 +194,17 @@ class MotionCovariance:
         motion's anchors, in units of their variance (0 where it has none)."""
         if self._held is None:
             return np.zeros(len(owner))
-        ga, p, q, var = self._held
+        ga, p, q, root = self._held
         start = np.r_[0, np.cumsum(np.bincount(ga, minlength=len(self.ids)))]
         rep, pos = expand_groups(start, owner)
         ai = np.argsort(ga, kind="stable")[pos]
         f = self.first[ga[ai]]
         y_alt = np.einsum("nij,nj->ni", R_alt[rep], p[ai]) + t_alt[rep]
         y_own = np.einsum("nij,nj->ni", self._R[f], p[ai]) + self._t[f]
-        d = np.sum((y_alt - q[ai]) ** 2, axis=1) - np.sum((y_own - q[ai]) ** 2, axis=1)
-        return np.bincount(rep, d, minlength=len(owner)) / var
+        w = root[ga[ai]]
+        d = np.sum(np.einsum("nij,nj->ni", w, y_alt - q[ai]) ** 2, axis=1) \
+            - np.sum(np.einsum("nij,nj->ni", w, y_own - q[ai]) ** 2, axis=1)
+        return np.bincount(rep, d, minlength=len(owner))
 
     def _profile(self, y: np.ndarray, g: np.ndarray, tau: np.ndarray, tree: cKDTree,
                  tgt: np.ndarray, tgt_normals: np.ndarray, cost0: np.ndarray,

@@ -128,7 +128,20 @@ def test_pose_offset_is_measured_against_the_geometry(tiny_scene):
     j, Q = lift(uv_t, 3.0)
     ok = (i >= 0) & (j >= 0)
     off = _pose_offset(P[ok], Q[ok], uv_t[ok], view, geo, rng)
-    np.testing.assert_allclose(off, off_true, atol=0.5)
+    np.testing.assert_allclose(off.at(uv_t[ok]), np.tile(off_true, (ok.sum(), 1)), atol=0.5)
+    # the bootstrap's standard error: small, and covers the error made
+    sd = np.sqrt(np.diagonal(off.cov_at(uv_t[ok]), axis1=1, axis2=2))
+    assert np.all(sd < 0.5)
+    assert np.all(np.abs(off.at(uv_t[ok]) - off_true) <= 3 * sd + 0.05)
+    # a camera turned about its axis: the offset grows with the distance from the centre
+    roll = 2e-3
+    turned = uv_s + off_true + roll * np.column_stack([-(uv_s[:, 1] - off.centre[1]),
+                                                        uv_s[:, 0] - off.centre[0]])
+    j, Q = lift(turned, 3.0)
+    ok = (i >= 0) & (j >= 0)
+    got = _pose_offset(P[ok], Q[ok], turned[ok], view, geo, rng)
+    np.testing.assert_allclose(got.params[:2], off_true, atol=0.5)
+    np.testing.assert_allclose(got.params[2], roll, atol=5e-4)
 
 
 def test_pose_offset_is_not_measured_on_flat_ground():
@@ -179,6 +192,43 @@ def test_anchors_fix_the_in_plane_motion_of_a_flat_patch():
     assert agree[0] == total[0] == len(a)
 
 
+def test_the_lift_jacobian_is_the_ground_sampling_of_the_view():
+    """A pixel's step moves its surface point by the view's ground sampling there: the
+    Jacobian agrees with lifting the neighbouring pixels."""
+    xyz, view = _flat_scene()
+    lift = _Lifter(view, xyz, _normals_up(len(xyz)), 0.25)
+    uv = project(np.array([[1.13, -2.07, 0.0], [4.4, 3.3, 0.0]]), view.camera, view.pose).uv
+    idx, X = lift(uv, 5.0)
+    J = lift.jacobian(uv, idx)
+    for k, e in enumerate(np.eye(2)):
+        _, Xe = lift(uv + e, 5.0)
+        np.testing.assert_allclose(J[:, :, k], Xe - X, atol=1e-6)
+    assert np.all(np.abs(J[:, 2, :]) < 1e-9)                # along the plane only
+
+
+def test_anchored_motion_counts_only_beyond_the_pose_uncertainty():
+    """Images that move a flat patch along its surface by less than their pose offset's
+    95 % region show no motion (the least translation stands); by more, they do. A
+    difference along the normal is the geometry's, not the images'."""
+    rng = np.random.default_rng(3)
+    a = rng.uniform(-2, 2, (30, 3)) * [1, 1, 0]
+    pose = np.tile(np.diag([0.05, 0.05, 0.0]) ** 2, (30, 1, 1))    # 5 cm along the surface
+    eye, zero = np.eye(3)[None], np.zeros((1, 3))
+    centre, up = np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]])
+    for shift, shows in (([0.04, 0.03, 0.0], False), ([0.0, 0.0, 0.3], False),
+                         ([0.3, -0.1, 0.0], True)):
+        q = a + shift + rng.normal(0, 0.01, a.shape)
+        anchors = Anchors(a, q, np.zeros(30, np.int64), 0.1, 1.0, pose)
+        got = anchors.show_motion(np.ones(30, bool), eye, np.array([shift], float), eye, zero,
+                                  centre, up)
+        assert got[0] == shows, shift
+    # with exact poses, the anchors' own spread over their number decides
+    exact = Anchors(a, a + [0.04, 0.03, 0.0] + rng.normal(0, 0.01, a.shape),
+                    np.zeros(30, np.int64), 0.1, 1.0)
+    assert exact.show_motion(np.ones(30, bool), eye, np.array([[0.04, 0.03, 0.0]]), eye,
+                             zero, centre, up)[0]
+
+
 # ---------------------------------------------------------------- end to end
 
 
@@ -194,7 +244,7 @@ def test_fusion_run_uses_the_images(tiny_scene, tmp_path):
     assert "image_matching" in info["timings_s"]
     # the pose offsets measured where the relief shows them; an image pair where it does
     # not (None) lifts nothing: its unknown offset would bias every one of its motions
-    offsets = stats["images"]["pose_offsets_px"]
+    offsets = stats["images"]["pose_offsets"]
     assert any(v is not None for v in offsets.values())
     rj = json.loads((tmp_path / "f" / "run.json").read_text())
     assert rj["images"]["source"]["images"] == len(_images(tiny_scene).model.images)

@@ -245,7 +245,8 @@ def test_image_anchors_fix_the_in_plane_directions_of_a_flat_patch():
     free = MotionCovariance(*args).at(np.arange(n), xyz, R, t)
     p = xyz[rng.choice(n, 40, replace=False)]
     q = p + shift + rng.normal(0, 0.02, p.shape)
-    held = MotionCovariance(*args, (p, q, np.zeros(40, np.int64)))
+    exact = np.zeros((40, 3, 3))
+    held = MotionCovariance(*args, (p, q, np.zeros(40, np.int64), exact))
     cov = held.at(np.arange(n), xyz, R, t)
     assert (np.linalg.eigvalsh(free)[:, -1] >= FREE_VARIANCE).all()
     lam = np.linalg.eigvalsh(cov)
@@ -254,6 +255,16 @@ def test_image_anchors_fix_the_in_plane_directions_of_a_flat_patch():
     # so 40 of them do not know the motion 40 times better than one
     sx = np.sqrt(cov[:, 0, 0])
     assert 0.01 < np.median(sx) < 0.05
+    # what the measured pose offset leaves uncertain (here 10 cm along x on the surface)
+    # adds to the in-plane variance; the normal direction keeps what the plane gives it
+    pose = np.zeros((40, 3, 3))
+    pose[:, 0, 0] = 0.1 ** 2
+    wide = MotionCovariance(*args, (p, q, np.zeros(40, np.int64), pose)).at(
+        np.arange(n), xyz, R, t)
+    sd = np.sqrt(np.median(wide, axis=0).diagonal())
+    sd0 = np.sqrt(np.median(cov, axis=0).diagonal())
+    assert sd[0] > 0.1
+    np.testing.assert_allclose(sd[1:], sd0[1:], rtol=0.15)   # y: less of the rotations' grip
 
 
 def test_the_alternatives_reach_widens_where_the_voxels_lie_sparser():
