@@ -118,60 +118,34 @@ def _crop(img: np.ndarray, win: tuple[int, int, int, int]) -> np.ndarray:
 
 @dataclass
 class PoseOffset:
-    """The systematic pixel offset of a target image relative to its source image, as a
-    small rotation of the camera: a shift (pan, tilt) and a turn about the image centre
-    (roll) about the principal point c, d(u, v) = (a_u - ω (v - c_v), a_v + ω (u - c_u));
-    ``cov`` the (3, 3)
-    covariance of (a_u, a_v, ω) (px², a bootstrap of the robust fit)."""
+    """The systematic pixel offset of a target image relative to its source image (a
+    small turn of either camera shifts the whole image), and its (2, 2) covariance (a
+    bootstrap of its robust fit)."""
 
-    params: np.ndarray
+    shift: np.ndarray
     cov: np.ndarray
-    centre: np.ndarray
-
-    @staticmethod
-    def design(uv: np.ndarray, centre: np.ndarray) -> np.ndarray:
-        """(M, 2, 3): the offset at each pixel by (a_u, a_v, ω)."""
-        X = np.zeros((len(uv), 2, 3))
-        X[:, 0, 0] = X[:, 1, 1] = 1.0
-        X[:, 0, 2], X[:, 1, 2] = -(uv[:, 1] - centre[1]), uv[:, 0] - centre[0]
-        return X
 
     def at(self, uv: np.ndarray) -> np.ndarray:
         """(M, 2) offset at each pixel."""
-        return self.design(uv, self.centre) @ self.params
+        return np.broadcast_to(self.shift, uv.shape)
 
     def cov_at(self, uv: np.ndarray) -> np.ndarray:
         """(M, 2, 2) covariance of the offset at each pixel."""
-        X = self.design(uv, self.centre)
-        return X @ self.cov @ X.transpose(0, 2, 1)
+        return np.broadcast_to(self.cov, (len(uv), 2, 2))
 
     def summary(self) -> dict:
-        """For run.json: the shift at the centre and the roll, with their standard errors."""
-        sd = np.sqrt(np.diag(self.cov))
-        return {"shift_px": np.round(self.params[:2], 2).tolist(),
-                "roll_mrad": round(float(self.params[2]) * 1e3, 3),
-                "shift_sd_px": np.round(sd[:2], 2).tolist(),
-                "roll_sd_mrad": round(float(sd[2]) * 1e3, 3)}
+        """For run.json: the offset and its standard errors."""
+        return {"shift_px": np.round(self.shift, 2).tolist(),
+                "shift_sd_px": np.round(np.sqrt(np.diag(self.cov)), 2).tolist()}
 
 
-def _robust_offset(X: np.ndarray, d: np.ndarray, focal: float, rounds: int = 3) -> np.ndarray:
-    """Least-squares (a_u, a_v, ω) of the offsets ``d`` (M, 2), refitted on the samples
-    within 3 robust standard deviations of the fit. A small rotation of the camera by an
-    angle θ about any axis shifts the image by about ``focal`` θ and turns it by at most
-    θ: the roll ω is held to that scale (a pseudo-observation ω = 0 with the standard
-    deviation |a| / ``focal``), so that samples in one corner of the image do not turn
-    the rest of it."""
-    keep = np.ones(len(d), bool)
-    theta = np.r_[np.median(d, axis=0), 0.0]
+def _robust_offset(d: np.ndarray, rounds: int = 3) -> np.ndarray:
+    """The mean of the offsets ``d`` (M, 2) within 3 robust standard deviations of it."""
+    shift = np.median(d, axis=0)
     for _ in range(rounds):
-        r = np.linalg.norm(d - X @ theta, axis=1)
-        sd = 1.4826 * max(float(np.median(r)), 1e-9)
-        keep = r <= 3.0 * sd
-        prior = np.array([[0.0, 0.0, max(np.hypot(*theta[:2]), 1.0) / focal]])
-        A = np.vstack([X[keep].reshape(-1, 3), np.sqrt(keep.sum()) * sd / prior[0, 2]
-                       * np.array([[0.0, 0.0, 1.0]])])
-        theta = np.linalg.lstsq(A, np.r_[d[keep].ravel(), 0.0], rcond=None)[0]
-    return theta
+        r = np.linalg.norm(d - shift, axis=1)
+        shift = d[r <= 3.0 * 1.4826 * max(float(np.median(r)), 1e-9)].mean(axis=0)
+    return shift
 
 
 def _pose_offset(P: np.ndarray, Q: np.ndarray, uv_t: np.ndarray, view: View, geo: "_Geometry",
@@ -183,9 +157,9 @@ def _pose_offset(P: np.ndarray, Q: np.ndarray, uv_t: np.ndarray, view: View, geo
     it: around each lifted source point, a small ICP of the source surface onto the
     target (started at the lifted motion) gives the motion the shapes agree on; where the
     surface is distinct (not flat), the target pixel of that motion differs from the
-    matched pixel by the offset there. A small rotation of the camera is fitted to those
-    offsets (:class:`PoseOffset`), from at most ``max_samples`` of the matches; None where
-    fewer than 20 lifted points lie on distinct surface (the offset cannot be measured).
+    matched pixel by the offset (:class:`PoseOffset`, from at most ``max_samples`` of the
+    matches); None where fewer than 20 lifted points lie on distinct surface (the offset
+    cannot be measured).
     """
     from .fine import ambiguity, apply, icp
 
@@ -202,16 +176,12 @@ def _pose_offset(P: np.ndarray, Q: np.ndarray, uv_t: np.ndarray, view: View, geo
                     geo.tgt_xyz, geo.tgt_normals, 1.5 * v, 1.5 * v)
     good = (frac >= 0.7) & (amb >= 2.0)
     uv_geo = project(apply(R, t, np.arange(m), P[sub]), view.camera, view.pose).uv
-    uv, d = uv_t[sub], uv_t[sub] - uv_geo
-    good &= np.isfinite(d).all(axis=1)
-    if good.sum() < 20:
+    d = uv_t[sub] - uv_geo
+    d = d[good & np.isfinite(d).all(axis=1)]
+    if len(d) < 20:
         return None
-    K = view.camera.K
-    centre, focal = K[:2, 2].copy(), float(np.sqrt(K[0, 0] * K[1, 1]))
-    X, d = PoseOffset.design(uv[good], centre), d[good]
-    boot = np.array([_robust_offset(X[b], d[b], focal)
-                     for b in rng.integers(0, len(d), (BOOTSTRAP, len(d)))])
-    return PoseOffset(_robust_offset(X, d, focal), np.cov(boot, rowvar=False), centre)
+    boot = np.array([_robust_offset(d[b]) for b in rng.integers(0, len(d), (BOOTSTRAP, len(d)))])
+    return PoseOffset(_robust_offset(d), np.cov(boot, rowvar=False))
 
 
 def _measure_pose(P: np.ndarray, uv_t: np.ndarray, i: np.ndarray, j: np.ndarray,
@@ -233,10 +203,9 @@ def _measure_pose(P: np.ndarray, uv_t: np.ndarray, i: np.ndarray, j: np.ndarray,
         if step is None:
             return total, j, Q
         if total is not None:
-            shift, cov = step.params[:2], step.cov[:2, :2]
-            if shift @ np.linalg.pinv(cov) @ shift <= CHI2_95[2]:
-                return PoseOffset(total.params, step.cov, step.centre), j, Q
-            step = PoseOffset(total.params + step.params, step.cov, step.centre)
+            if step.shift @ np.linalg.pinv(step.cov) @ step.shift <= CHI2_95[2]:
+                return PoseOffset(total.shift, step.cov), j, Q
+            step = PoseOffset(total.shift + step.shift, step.cov)
         total = step
         j, Q = lift_t(uv_t - total.at(uv_t), pixel_threshold)
     return total, j, Q

@@ -128,20 +128,35 @@ def test_pose_offset_is_measured_against_the_geometry(tiny_scene):
     j, Q = lift(uv_t, 3.0)
     ok = (i >= 0) & (j >= 0)
     off = _pose_offset(P[ok], Q[ok], uv_t[ok], view, geo, rng)
-    np.testing.assert_allclose(off.at(uv_t[ok]), np.tile(off_true, (ok.sum(), 1)), atol=0.5)
+    np.testing.assert_allclose(off.shift, off_true, atol=0.5)
     # the bootstrap's standard error: small, and covers the error made
-    sd = np.sqrt(np.diagonal(off.cov_at(uv_t[ok]), axis1=1, axis2=2))
-    assert np.all(sd < 0.5)
-    assert np.all(np.abs(off.at(uv_t[ok]) - off_true) <= 3 * sd + 0.05)
-    # a camera turned about its axis: the offset grows with the distance from the centre
-    roll = 2e-3
-    turned = uv_s + off_true + roll * np.column_stack([-(uv_s[:, 1] - off.centre[1]),
-                                                        uv_s[:, 0] - off.centre[0]])
-    j, Q = lift(turned, 3.0)
-    ok = (i >= 0) & (j >= 0)
-    got = _pose_offset(P[ok], Q[ok], turned[ok], view, geo, rng)
-    np.testing.assert_allclose(got.params[:2], off_true, atol=0.5)
-    np.testing.assert_allclose(got.params[2], roll, atol=5e-4)
+    sd = np.sqrt(np.diag(off.cov))
+    assert np.all(sd < 0.5) and np.all(np.abs(off.shift - off_true) <= 3 * sd + 0.05)
+
+
+def test_pose_offset_is_measured_again_until_what_is_left_is_noise(monkeypatch):
+    """A measurement that recovers only half of what is left is repeated from the pixels it
+    corrects, while what is left exceeds its own 95 % region; the uncertainty is the last
+    measurement's."""
+    import dvf_geo.engine.coarse2d as c2d
+
+    true, calls = np.array([4.0, -2.0]), []
+
+    def half(P, Q, uv_c, view, geo, rng):
+        calls.append(1)
+        left = true - (uv_t - uv_c)[0]
+        return c2d.PoseOffset(0.5 * left, np.eye(2) * 0.2 ** 2)
+
+    monkeypatch.setattr(c2d, "_pose_offset", half)
+    uv_t = np.zeros((30, 2))
+    idx, pts = np.zeros(30, np.int64), np.zeros((30, 3))
+    got, _, _ = c2d._measure_pose(pts, uv_t, idx, idx, pts, lambda uv, thr: (idx, pts), None,
+                                  None, 5.0, np.random.default_rng(0))
+    # steps (2, -1), (1, -0.5), (0.5, -0.25): χ² 31 and 7.8 > 5.99, kept; (0.25, -0.125):
+    # χ² 1.95, what is left is noise, not added
+    np.testing.assert_allclose(got.shift, [3.5, -1.75])
+    assert len(calls) == 4
+    np.testing.assert_allclose(got.cov, np.eye(2) * 0.04)
 
 
 def test_pose_offset_is_not_measured_on_flat_ground():
