@@ -140,11 +140,13 @@ class PoseOffset:
 
 
 def _robust_offset(d: np.ndarray, rounds: int = 3) -> np.ndarray:
-    """The mean of the offsets ``d`` (M, 2) within 3 robust standard deviations of it."""
-    shift = np.median(d, axis=0)
+    """The mean of the offsets ``d`` (..., M, 2) within 3 robust standard deviations of it
+    (..., 2)."""
+    shift = np.median(d, axis=-2)
     for _ in range(rounds):
-        r = np.linalg.norm(d - shift, axis=1)
-        shift = d[r <= 3.0 * 1.4826 * max(float(np.median(r)), 1e-9)].mean(axis=0)
+        r = np.linalg.norm(d - shift[..., None, :], axis=-1)
+        keep = r <= 3.0 * 1.4826 * np.maximum(np.median(r, axis=-1, keepdims=True), 1e-9)
+        shift = np.sum(d * keep[..., None], axis=-2) / keep.sum(axis=-1)[..., None]
     return shift
 
 
@@ -180,7 +182,7 @@ def _pose_offset(P: np.ndarray, Q: np.ndarray, uv_t: np.ndarray, view: View, geo
     d = d[good & np.isfinite(d).all(axis=1)]
     if len(d) < 20:
         return None
-    boot = np.array([_robust_offset(d[b]) for b in rng.integers(0, len(d), (BOOTSTRAP, len(d)))])
+    boot = _robust_offset(d[rng.integers(0, len(d), (BOOTSTRAP, len(d)))])
     return PoseOffset(_robust_offset(d), np.cov(boot, rowvar=False))
 
 
