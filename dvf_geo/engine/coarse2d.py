@@ -125,14 +125,6 @@ class PoseOffset:
     shift: np.ndarray
     cov: np.ndarray
 
-    def at(self, uv: np.ndarray) -> np.ndarray:
-        """(M, 2) offset at each pixel."""
-        return np.broadcast_to(self.shift, uv.shape)
-
-    def cov_at(self, uv: np.ndarray) -> np.ndarray:
-        """(M, 2, 2) covariance of the offset at each pixel."""
-        return np.broadcast_to(self.cov, (len(uv), 2, 2))
-
     def summary(self) -> dict:
         """For run.json: the offset and its standard errors."""
         return {"shift_px": np.round(self.shift, 2).tolist(),
@@ -200,7 +192,7 @@ def _measure_pose(P: np.ndarray, uv_t: np.ndarray, i: np.ndarray, j: np.ndarray,
     total = None
     for _ in range(POSE_ROUNDS):
         ok = (i >= 0) & (j >= 0)
-        uv_c = uv_t if total is None else uv_t - total.at(uv_t)
+        uv_c = uv_t if total is None else uv_t - total.shift
         step = _pose_offset(P[ok], Q[ok], uv_c[ok], view, geo, rng)
         if step is None:
             return total, j, Q
@@ -209,7 +201,7 @@ def _measure_pose(P: np.ndarray, uv_t: np.ndarray, i: np.ndarray, j: np.ndarray,
                 return PoseOffset(total.shift, step.cov), j, Q
             step = PoseOffset(total.shift + step.shift, step.cov)
         total = step
-        j, Q = lift_t(uv_t - total.at(uv_t), pixel_threshold)
+        j, Q = lift_t(uv_t - total.shift, pixel_threshold)
     return total, j, Q
 
 
@@ -310,10 +302,9 @@ def lifted_matches(pairs: list[CropPair], src_images: ImageSet, tgt_images: Imag
                 # motions alike, and they would anchor flat ground with it: not used
                 continue
             ok = (i >= 0) & (j >= 0)
-            uv_c = uv_t - measured.at(uv_t)
             J = np.zeros((len(j), 3, 2))
-            J[ok] = lift_t.jacobian(uv_c[ok], j[ok])
-            pose = J @ measured.cov_at(uv_t) @ J.transpose(0, 2, 1)
+            J[ok] = lift_t.jacobian(uv_t[ok] - measured.shift, j[ok])
+            pose = J @ measured.cov @ J.transpose(0, 2, 1)
         n_lift += int(ok.sum())
         ok &= np.linalg.norm(Q - P, axis=1) <= max_displacement
         parts.append(LiftedMatches(i, j, P, Q, score, pose).subset(ok))

@@ -223,9 +223,8 @@ class Anchors:
         count = np.bincount(g, minlength=n)
         r = apply(R, t, g, self.p[held]) - self.q[held]
         c = np.maximum(count, 1)[:, None, None]
-        cov = (group_sums(g, self.pose[held], n)
-               + np.bincount(g, np.sum(r * r, 1) / 3, minlength=n)[:, None, None] / c
-               * np.eye(3)) / c
+        var = np.bincount(g, np.sum(r * r, 1) / 3, minlength=n)[:, None, None] / c
+        cov = group_sums(g, self.pose[held], n) / c + var / c * np.eye(3)
         u = normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
         P = np.eye(3) - np.einsum("ni,nj->nij", u, u)
         d = np.einsum("nij,nj->ni", P, apply(R, t, np.arange(n), centre)
