@@ -32,6 +32,7 @@ from ..atomic import (
 )
 from ..config import RunConfig
 from ..dimensions import COVARIANCE_NAMES, DETERMINED_LIMIT, stored_covariance, trace_below
+from ..engine.beside import Beside
 from ..errors import InputError
 from ..io import read_points
 from ..io.stream import EpochFile
@@ -320,6 +321,13 @@ def _full(d: np.ndarray, cov: np.ndarray) -> np.ndarray:
     return out
 
 
+def _write_layers(field: SeriesField, path: Path) -> dict:
+    """Write ``series.gpkg``; what its layers hold."""
+    layers = SeriesLayers(field)
+    layers.write(path)
+    return layers.info
+
+
 def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = False,
            progress=silent, log=print, workers: int | None = None,
            scheduler: str | None = None, worker_memory: str = "auto",
@@ -378,11 +386,10 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
         with output_faults(out), staged_products(out, PRODUCTS, "series.json") as stage, \
                 ThreadPoolExecutor(1) as pool:
             with timer.stage("write"):
-                layers = SeriesLayers(field)
-                # GDAL writes the GeoPackage on a thread while the LAZ and the report are made
-                pending_gpkg = pool.submit(layers.write, stage / "series.gpkg")
-                write_series_laz(stage / "series.laz", field)
-                gpkg, counts = layers.info, field.counts()
+                counts = field.counts()
+                # the GeoPackage is made on a thread and the report drawn in the helper
+                # process while the LAZ is written
+                pending_gpkg = pool.submit(_write_layers, field, stage / "series.gpkg")
             info = {
                 "dvf_geo": __version__, "versions": versions(), "config": cfg.to_dict(),
                 "epochs": [{"index": k, **e.to_dict()} for k, e in enumerate(epochs)],
@@ -393,15 +400,17 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
                 "shared_share": share, "variance_factor": factor,
                 "closure_variance_factor": closures,
                 "consecutive_reached": reached,
-                "counts": counts, "gpkg": gpkg, "timings_s": timer.to_dict(),
+                "counts": counts, "gpkg": None, "timings_s": timer.to_dict(),
                 "memory_estimate_bytes": need,
                 "reference": {"file": str(epochs[0].file), "datetime": iso(epochs[0].time),
                               "points": len(cloud)},
             }
-            with timer.stage("report"):
-                write_series_report(stage / "report.html", field, info)
+            report = Beside(write_series_report, stage / "report.html", field, info)
             with timer.stage("write"):
-                pending_gpkg.result()
+                write_series_laz(stage / "series.laz", field)
+                info["gpkg"] = pending_gpkg.result()
+            with timer.stage("report"):
+                report.result()
             info["timings_s"] = timer.to_dict()
             write_json(stage / "series.json", info)
         if stations is not None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import shutil
 
 import numpy as np
@@ -13,6 +14,7 @@ from conftest import TINY
 
 from dvf_geo.cli import main
 from dvf_geo.dimensions import within_95
+from dvf_geo.engine import beside
 from dvf_geo.errors import InputError, OutputExistsError
 from dvf_geo.io import read_points, write_points
 from dvf_geo.products.compare import compare
@@ -173,6 +175,23 @@ def test_pairs_on_dask_give_the_same_field(done, scene, tmp_path):
     assert np.array_equal(read_points(out / "series.laz").dims["E3DisplacementX"],
                           read_points(copy / "series.laz").dims["E3DisplacementX"],
                           equal_nan=True)
+
+
+def test_the_report_drawn_beside_is_the_one_drawn_here(done, scene, tmp_path):
+    """The helper process draws the report while the LAZ is written; without it (an
+    embedding application, or disabled) this process draws the same page."""
+    out, _ = done
+    pages = []
+    for on in (True, False):
+        copy = tmp_path / f"helper-{on}"
+        shutil.copytree(out, copy)
+        with beside.allowed(on):
+            info = series(read_manifest(scene / "epochs.csv"), copy, overwrite=True,
+                          log=lambda m: None)
+        assert info["pairs_computed"] == 0 and info["gpkg"]["trajectories"] > 0
+        page = (copy / "report.html").read_text()
+        pages.append(re.sub(r"\d{4}-\d\d-\d\d \d\d:\d\d UTC", "", page))
+    assert pages[0] == pages[1] and pages[0].count("<img") >= 2
 
 
 def test_dated_stations_are_compared_per_epoch(done, scene, tmp_path):
