@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .linalg import eigh3, eigvalsh3
 from .parallel import by_rows
 
 #: Dimension names and descriptions fixed by the interface contract.
@@ -96,14 +97,14 @@ def largest_sigma(dims: dict[str, np.ndarray]) -> np.ndarray:
     cov = full_covariance(np.column_stack([dims[n] for n in COVARIANCE_NAMES]))
     out = np.full(len(cov), np.nan)
     ok = np.isfinite(cov).all(axis=(1, 2))
-    out[ok] = np.sqrt(np.maximum(by_rows(np.linalg.eigvalsh, cov[ok])[:, -1], 0.0))
+    out[ok] = np.sqrt(np.maximum(by_rows(eigvalsh3, cov[ok])[:, -1], 0.0))
     return out
 
 
 def mahalanobis(err: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """eᵀΣ⁺e over the determined directions of each (N, 3, 3) covariance (the variances
     below :data:`DETERMINED_LIMIT`), and their number r (the rank)."""
-    lam, V = np.linalg.eigh(cov)
+    lam, V = eigh3(cov)
     det = lam < DETERMINED_LIMIT
     proj = np.einsum("nij,ni->nj", V, err)              # e in the eigenbasis
     m2 = np.where(det, proj ** 2 / np.maximum(lam, 1e-30), 0.0).sum(1)

@@ -12,7 +12,7 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "dvf_geo"
 BASE = {"errors", "config", "atomic", "progress", "timing", "resolution", "dimensions",
-        "parallel"}
+        "parallel", "linalg"}
 
 #: What each part of the package may import besides the base layer and itself.
 ALLOWED = {

@@ -37,6 +37,7 @@ from ..errors import InputError
 from ..io import read_points
 from ..io.stream import EpochFile
 from ..io.table import iso
+from ..linalg import eigvalsh3
 from ..products.compare import compare, read_stations
 from ..products.evaluate import match_points
 from ..products.series import SeriesField, SeriesLayers, write_series_laz
@@ -317,7 +318,7 @@ def _full(d: np.ndarray, cov: np.ndarray) -> np.ndarray:
     out = ok & trace_below(cov, DETERMINED_LIMIT)
     look = ok & ~out
     if look.any():
-        out[look] = np.linalg.eigvalsh(cov[look])[:, -1] < DETERMINED_LIMIT
+        out[look] = eigvalsh3(cov[look])[:, -1] < DETERMINED_LIMIT
     return out
 
 

@@ -26,6 +26,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from ..dimensions import DETERMINED_LIMIT, FREE_VARIANCE, trace_below
+from ..linalg import eigh3
 
 #: Memory of the points adjusted at once: about 8 (64 m + 54 (n+1)²) bytes per point for m
 #: pairs of n + 1 epochs (the pairs' 3x3 terms and the Gram matrices of :class:`_Gram`), so
@@ -114,7 +115,7 @@ def fill_free(traj: Trajectories, direct: np.ndarray, weak: float) -> Trajectori
     free = np.zeros(finite.shape + (3,), bool)
     if look.any():
         c, fin = traj.cov[look], finite[look]
-        lam, V = np.linalg.eigh(np.where(fin[..., None, None], c, 0.0))
+        lam, V = eigh3(np.where(fin[..., None, None], c, 0.0))
         has = np.isfinite(direct[look]).all(-1)
         fr = ~fin[..., None] | (lam >= limit)
         proj = np.einsum("kia,ka,kja->kij", V, fr, V)        # onto the free directions
@@ -186,7 +187,7 @@ def _pair_terms(d: np.ndarray, cov: np.ndarray):
     (N, m, 3), and per point Σ dᵀΣ⁺d and the number of determined directions."""
     ok = np.isfinite(d).all(-1) & np.isfinite(cov).all((-1, -2))
     safe = np.where(ok[..., None, None], cov, np.eye(3))
-    lam, V = np.linalg.eigh(safe)
+    lam, V = eigh3(safe)
     det = ok[..., None] & (lam < DETERMINED_LIMIT) & (lam > 1e-12)
     inv = np.where(det, 1.0 / np.sqrt(np.where(det, lam, 1.0)), 0.0)
     y = np.einsum("nmij,nmi->nmj", V, np.where(ok[..., None], d, 0.0)) * inv   # whitened

@@ -184,12 +184,16 @@ def test_cholesky_path_equals_the_eigenbasis_solution():
 
 def _dense_system(d, cov, pairs, n, rho):
     """The whitened system written out row by row from the module's error model: one row per
-    pair and determined direction, design A, values y and correlation R (the reference)."""
+    pair and determined direction, design A, values y and correlation R (the reference).
+    Each pair's eigenbasis is the module's (:func:`~dvf_geo.linalg.eigh3`): a normal-only
+    pair's 1e-4 against 1e6 m² leaves its small variance uncertain in the sixth digit
+    whichever decomposition is used, so the reference must share it."""
     from dvf_geo.dimensions import DETERMINED_LIMIT
+    from dvf_geo.linalg import eigh3
 
     rows_a, rows_y, loads = [], [], []
     for p, (a, b) in enumerate(pairs):
-        lam, V = np.linalg.eigh(cov[p])
+        lam, V = eigh3(cov[p])
         for j in range(3):
             if not (np.isfinite(d[p]).all() and 1e-12 < lam[j] < DETERMINED_LIMIT):
                 continue
