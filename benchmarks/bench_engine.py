@@ -45,7 +45,6 @@ ABLATIONS = {
     "dvf 3d, no local motion selection": ("dvf", "[fine]\nlocal_selection = false\n"),
     "dvf 3d, no unexplained patches": ("dvf", "[fine]\nunexplained_patches = false\n"),
     "dvf 3d, no object registration": ("dvf", "[fine]\nobject_max_rotation_deg = 0\n"),
-    "dvf 3d, 2 local selection rounds": ("dvf", "[fine]\nlocal_selection_rounds = 2\n"),
     "dvf 3d, previous defaults (FPFH max_nn 100, 10 ICP iterations, 4 propagation rounds)": (
         "dvf", "[descriptor]\nmax_nn = 100\n[fine]\nicp_iterations = 10\npropagation_rounds = 4\n"),
 }

@@ -147,16 +147,11 @@ class FineConfig:
     min_distinctiveness: float = 1.2
     #: ... measured against a residual of at least this many voxels (the noise level).
     ambiguity_floor: float = 0.1
-    #: Points per patch used to score hypotheses.
-    score_points: int = 24
     #: Rounds of propagating motions to adjacent patches.
     propagation_rounds: int = 2
     #: After level integration, let voxels near motion boundaries take the best-fitting
-    #: motion among their neighbours' (see :func:`dvf_geo.engine.integrate.local_motion_selection`).
+    #: motion among their neighbours' (see :func:`dvf_geo.engine.integrate.select_locally`).
     local_selection: bool = True
-    #: Rounds of it; each reaches one neighbourhood further (a round after the first tests
-    #: only the motions that changed in the round before, at their neighbours).
-    local_selection_rounds: int = 4
     #: Then cut new patches from the unexplained voxels (source voxels without an estimate,
     #: target voxels no estimate explains), the connected components of voxels at most
     #: ``residual_edge_factor`` voxels apart, and fit them too (moving boulders; see
@@ -216,12 +211,9 @@ class ImagesConfig:
     #: 1); 0: as many as add at least ``min_new_share`` of the tile's points each.
     per_tile: int = 0
     min_new_share: float = 0.05
-    #: Crop windows (width, height) in pixels and their overlap (share of the window).
+    #: Crop windows (width, height) in pixels (overlapping by half; see
+    #: :func:`dvf_geo.engine.views.crop_pairs`).
     crop_size: tuple[int, int] = (1280, 960)
-    crop_overlap: float = 0.5
-    #: A source and a target crop are matched when at least this share of the source
-    #: crop's visible points is predicted inside the target crop.
-    min_crop_share: float = 0.7
     #: Lifting: a pixel match takes the nearest visible projected point within this
     #: distance (pixels), then the surface point of its ray.
     pixel_threshold: float = 5.0
@@ -369,7 +361,6 @@ def validate(cfg: RunConfig) -> None:
         (cfg.fine.object_icp_distance > 0, "fine.object_icp_distance must be > 0"),
         (cfg.images.per_tile >= 0, "images.per_tile must be >= 0"),
         (min(cfg.images.crop_size) >= 64, "images.crop_size must be at least 64 pixels"),
-        (0 <= cfg.images.crop_overlap < 1, "images.crop_overlap must be in [0, 1)"),
         (cfg.images.pixel_threshold > 0, "images.pixel_threshold must be > 0"),
         (cfg.images.min_votes >= 1, "images.min_votes must be >= 1"),
         (cfg.images.fusion_rule in ("score", "prefer-2d"),

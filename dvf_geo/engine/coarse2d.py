@@ -382,7 +382,7 @@ def tile_image_matches(src: Epoch, tgt: Epoch, imagery: Imagery, origin: np.ndar
     if not sv or not tv:
         stats["fallback"] = "no image of an epoch sees the tile: 3D matches only"
         return LiftedMatches.empty(), stats
-    pairs = crop_pairs(sv, tv, src.ds.xyz, ic.crop_size, ic.crop_overlap, ic.min_crop_share)
+    pairs = crop_pairs(sv, tv, src.ds.xyz, ic.crop_size)
     lm, st = lifted_matches(pairs, imagery.source, imagery.target, imagery.matcher, src.ds.xyz,
                             src.normals, tgt.ds.xyz, tgt.normals, tree, v,
                             ic.pixel_threshold, cfg.max_displacement, ic.correct_poses,

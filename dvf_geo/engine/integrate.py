@@ -16,6 +16,10 @@ from .fine import apply
 from .groups import argmin_by, rank_in_group, window_inflation
 from .sampling import local_reach
 
+#: Rounds of :func:`select_locally`: each reaches one neighbourhood further (a round after
+#: the first tests only the motions that changed in the round before, at their neighbours).
+LOCAL_SELECTION_ROUNDS = 4
+
 
 def integrate_levels(valid: list[np.ndarray], levels: tuple[int, ...]) -> np.ndarray:
     """Per element, the first level (in ``levels`` order) with a valid estimate, or 0.

@@ -27,6 +27,8 @@ from .residual import patch_adjacency
 
 #: Per-voxel results of a level that the chosen motion carries along.
 VOXEL_FIELDS = ("R", "t", "patch", "madd", "rmse", "frac", "anchored")
+#: Voxels per patch (a random sample) on which its motion hypotheses are scored.
+SCORE_POINTS = 24
 
 
 def no_motions(n: int) -> dict[str, np.ndarray]:
@@ -196,9 +198,9 @@ def estimate_level(src: Epoch, tgt: Epoch, lab_s: np.ndarray, lab_t: np.ndarray,
     st["residual_median"] = noise
     # every patch's least translation from no motion onto the target along what its
     # surface fixes (a plane, a ridge leave directions free), where it fits:
-    # (estimated on at most 4 x score_points voxels of each patch, tested on all of them)
+    # (estimated on at most 4 x SCORE_POINTS voxels of each patch, tested on all of them)
     few = vox[rank_in_group(lab_s[vox], np.random.default_rng(cfg.seed).random(len(vox)))
-              < 4 * fc.score_points]
+              < 4 * SCORE_POINTS]
     t0 = least_translation(src.ds.xyz[few], lab_s[few], ns, tree, tgt.ds.xyz, tgt.normals,
                            fc.icp_iterations, fc.icp_distance_factor * v, LOCAL_MIN_SCATTER)
     Rd, td, fd, rd = icp(src.ds.xyz[vox], lab_s[vox], np.tile(np.eye(3), (ns, 1, 1)), t0,
@@ -267,7 +269,7 @@ class _Scorer:
         fc, voxel = cfg.fine, src.ds.size
         vox = np.flatnonzero(lab >= 0)
         rank = rank_in_group(lab[vox], rng.random(len(vox)))   # a random sample per patch
-        sample = vox[rank < fc.score_points]
+        sample = vox[rank < SCORE_POINTS]
         order = np.argsort(lab[sample], kind="stable")
         self.sample = sample[order]
         self.ptr = np.searchsorted(lab[self.sample], np.arange(ns + 1))

@@ -25,8 +25,8 @@ from .coarse3d import PointMatches, feature_matches
 from .descriptors import make_descriptor
 from .epoch import Epoch, TileMatches, prepare_epoch
 from .fine import apply
-from .integrate import (integrate_levels, local_least, motion_key, prefer_coarser,
-                        select_locally)
+from .integrate import (LOCAL_SELECTION_ROUNDS, integrate_levels, local_least, motion_key,
+                        prefer_coarser, select_locally)
 from .levels import VOXEL_FIELDS, estimate_level, no_motions, sample_draws
 from .normal_distance import cylinder_distance, cylinder_normals
 from .uncertainty import MotionCovariance, calibrated, disagreement, local_scatter
@@ -162,7 +162,7 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
             chosen_v, vox, stats["local_selection_changed"] = select_locally(
                 src.ds.xyz, src.neighbours, chosen_v, vox, tree, tgt.ds.xyz, tgt.normals,
                 cfg.fine.inlier_factor * voxel, cfg.fine.max_rmse_ratio,
-                cfg.fine.local_selection_rounds, voxel)
+                LOCAL_SELECTION_ROUNDS, voxel)
     eligible = None
     if cfg.fine.unexplained_patches and len(src.kp) and len(tgt.kp):
         with timer.stage("unexplained"):

@@ -19,6 +19,13 @@ from ..camera import CameraModel, ImagePose, project, read_colmap_model, read_im
 from ..camera.model import Camera
 from ..errors import CameraModelError
 
+#: Overlap of the crop windows (share of a window): a motion within the maximum
+#: displacement moves the ground by at most its projected length, which the overlap absorbs.
+CROP_OVERLAP = 0.5
+#: A source and a target crop are paired when at least this share of the source crop's
+#: visible points is predicted inside the target crop.
+MIN_CROP_SHARE = 0.7
+
 
 @dataclass
 class ImageSet:
@@ -178,7 +185,8 @@ class CropPair:
 
 
 def crop_pairs(src_views: list[View], tgt_views: list[View], src_xyz: np.ndarray,
-               size: tuple[int, int], overlap: float, min_share: float) -> list[CropPair]:
+               size: tuple[int, int], overlap: float = CROP_OVERLAP,
+               min_share: float = MIN_CROP_SHARE) -> list[CropPair]:
     """Source/target windows that see the same ground, predicted from the geometry.
 
     The source points visible in a source window are projected into each target image at
