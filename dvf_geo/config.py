@@ -413,13 +413,27 @@ def _coerce(value, hint, where: str):
     return value
 
 
+#: Options of earlier versions that became constants of the engine or went with the
+#: mechanism they tuned (issue 20: fewer, meaningful options).
+RETIRED = frozenset({
+    "fine.score_points", "fine.local_selection_rounds", "images.crop_overlap",
+    "images.min_crop_share", "fine.object_grey_weight", "fine.object_grey_score",
+    "sampling.resolution_sample", "partition.split_iterations", "refinement.max_pairs",
+    "partition.nested", "partition.relief_weight", "partition.relief_k"})
+
+
 def from_dict(data: dict, cls=RunConfig, where: str = ""):
-    """Build a configuration from a (TOML) dictionary, rejecting unknown keys."""
+    """Build a configuration from a (TOML) dictionary, rejecting unknown keys (and saying
+    so where a key is an option of an earlier version: :data:`RETIRED`)."""
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
-    unknown = set(data) - names
+    unknown = sorted(set(data) - names)
     if unknown:
-        raise ConfigError(f"unknown setting {where}{sorted(unknown)[0]!r}")
+        key = f"{where}{unknown[0]}"
+        if key in RETIRED:
+            raise ConfigError(f"{key!r} is no longer an option (a constant of the engine "
+                              "since an earlier version): remove it")
+        raise ConfigError(f"unknown setting {key!r}")
     kwargs = {}
     for key, value in data.items():
         hint = hints[key]

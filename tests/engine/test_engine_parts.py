@@ -285,7 +285,9 @@ def test_config_defaults_toml_and_errors(tmp_path):
     assert cfg.max_displacement == 5.0 and cfg.refinement.deltas() == (1.5, 0.1)
     assert cfg.partition.k_graph == 12 and cfg.margin == 5.0
     assert load_config(path, max_displacement=3.0).max_displacement == 3.0
-    for text, needle in (("bogus = 1\n", "unknown setting"),
+    for text, needle in (("bogus = 1\n", "unknown setting 'bogus'"),
+                         ("[fine]\nscore_points = 24\n",
+                          "'fine.score_points' is no longer an option"),
                          ("[fine]\nmin_matches = 'x'\n", "integer"),
                          ("max_displacement = -1\n", "must be > 0"),
                          ("[[", "TOML")):
