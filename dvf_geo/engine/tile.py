@@ -15,7 +15,6 @@ from scipy.spatial import cKDTree
 
 from ..config import RunConfig
 from ..dimensions import DETERMINED_LIMIT, FREE_VARIANCE, packed_covariance
-from ..linalg import eigh3, eigvalsh3
 from ..parallel import by_rows
 from ..progress import silent
 from ..resolution import RESOLUTION_SAMPLE, mean_resolution
@@ -316,7 +315,7 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
         n /= np.linalg.norm(n, axis=1, keepdims=True)      # exactly: I - n nᵀ stays PSD
         # a slip along what the fit leaves free reaches the point's normal where the point
         # tilts from the patch; no slip is larger than the maximum displacement
-        lam, U = by_rows(eigh3, fit[degenerate])
+        lam, U = by_rows(np.linalg.eigh, fit[degenerate])
         var = np.einsum("nk,nk->n", np.minimum(lam, cfg.max_displacement ** 2),
                         np.einsum("ni,nik->nk", n, U) ** 2)
     loose = np.flatnonzero(mc.loose.any(axis=(1, 2))[pv])
@@ -335,7 +334,7 @@ def _uncertainty(src, tgt, chosen_v: np.ndarray, vox: dict, pv: np.ndarray,
     # a vector that determines no direction at all is no vector (contracts.md: rank 0)
     some = np.flatnonzero(has & (np.diagonal(full, axis1=1, axis2=2).min(axis=1)
                                  >= DETERMINED_LIMIT))
-    none = some[by_rows(eigvalsh3, full[some])[:, 0] >= DETERMINED_LIMIT]
+    none = some[by_rows(np.linalg.eigvalsh, full[some])[:, 0] >= DETERMINED_LIMIT]
     disp[none], full[none] = np.nan, np.nan
     has[none] = False
     cov = packed_covariance(full)

@@ -25,7 +25,6 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..dimensions import CHI2_6_95, CHI2_95, DETERMINED_LIMIT, FREE_VARIANCE, within_95
-from ..linalg import eigh3
 from .fine import LOCAL_MIN_SCATTER
 from .groups import expand_groups, group_outer_sums, group_sums, window_inflation
 from .sampling import local_reach
@@ -418,7 +417,7 @@ def calibrated(cov: np.ndarray, scatter: np.ndarray, residual_sd: np.ndarray,
     neighbourhood's ``scatter`` (:func:`local_scatter`) leaves free."""
     out = np.full_like(cov, np.nan)
     ok = np.isfinite(cov).all(axis=(1, 2)) & np.isfinite(displacement).all(axis=1)
-    lam, V = eigh3(cov[ok])
+    lam, V = np.linalg.eigh(cov[ok])
     q = np.einsum("nia,nij,nja->na", V, scatter[ok], V)
     extra = (RESIDUAL_FLOOR * residual_sd[ok]) ** 2 \
         + (RELATIVE_ERROR * np.linalg.norm(displacement[ok], axis=1)) ** 2
