@@ -145,8 +145,6 @@ class FineConfig:
     #: (flat or ridge-like patches, whose motion geometry cannot tell).
     ambiguity_shift: float = 1.5
     min_distinctiveness: float = 1.2
-    #: ... measured against a residual of at least this many voxels (the noise level).
-    ambiguity_floor: float = 0.1
     #: Rounds of propagating motions to adjacent patches.
     propagation_rounds: int = 2
     #: After level integration, let voxels near motion boundaries take the best-fitting
@@ -154,11 +152,10 @@ class FineConfig:
     local_selection: bool = True
     #: Then cut new patches from the unexplained voxels (source voxels without an estimate,
     #: target voxels no estimate explains), the connected components of voxels at most
-    #: ``residual_edge_factor`` voxels apart, and fit them too (moving boulders; see
+    #: two voxels apart, and fit them too (moving boulders; see
     #: :mod:`dvf_geo.engine.residual`; 3d and fusion modes). A component's motion goes only to
     #: the voxels it fits; these estimates count as level 1 (the finest patches).
     unexplained_patches: bool = True
-    residual_edge_factor: float = 2.0
     #: Estimated voxels whose window residual under their motion is over ``refit_ratio``
     #: times the fit limit (``max_rmse_ratio`` times the median) count as unexplained
     #: too, and a motion of the pass replaces theirs where it fits (0: never).
@@ -208,9 +205,8 @@ class ImagesConfig:
     weights: str | None = None
     max_keypoints: int = 8192
     #: Images per epoch and tile, the best by z-buffered visible tile points (the paper:
-    #: 1); 0: as many as add at least ``min_new_share`` of the tile's points each.
+    #: 1); 0: as many as add at least 5 % of the tile's points each.
     per_tile: int = 0
-    min_new_share: float = 0.05
     #: Crop windows (width, height) in pixels (overlapping by half; see
     #: :func:`dvf_geo.engine.views.crop_pairs`).
     crop_size: tuple[int, int] = (1280, 960)
@@ -419,7 +415,8 @@ RETIRED = frozenset({
     "fine.score_points", "fine.local_selection_rounds", "images.crop_overlap",
     "images.min_crop_share", "fine.object_grey_weight", "fine.object_grey_score",
     "sampling.resolution_sample", "partition.split_iterations", "refinement.max_pairs",
-    "partition.nested", "partition.relief_weight", "partition.relief_k"})
+    "partition.nested", "partition.relief_weight", "partition.relief_k",
+    "fine.ambiguity_floor", "fine.residual_edge_factor", "images.min_new_share"})
 
 
 def from_dict(data: dict, cls=RunConfig, where: str = ""):

@@ -376,8 +376,8 @@ def tile_image_matches(src: Epoch, tgt: Epoch, imagery: Imagery, origin: np.ndar
                        tree: cKDTree, cfg: RunConfig) -> tuple[LiftedMatches, dict]:
     """Select the tile's images, pair their crops and lift the image matches."""
     ic, v = cfg.images, src.ds.size
-    sv = select_images(src.ds.xyz, imagery.source, origin, v, ic.per_tile, ic.min_new_share)
-    tv = select_images(tgt.ds.xyz, imagery.target, origin, v, ic.per_tile, ic.min_new_share)
+    sv = select_images(src.ds.xyz, imagery.source, origin, v, ic.per_tile)
+    tv = select_images(tgt.ds.xyz, imagery.target, origin, v, ic.per_tile)
     stats = {"source_images": [x.name for x in sv], "target_images": [x.name for x in tv]}
     if not sv or not tv:
         stats["fallback"] = "no image of an epoch sees the tile: 3D matches only"

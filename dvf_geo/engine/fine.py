@@ -19,6 +19,8 @@ from .groups import group_outer_sums, group_sums
 #: motion, whatever the rest of its patch says (the uncertainty stage's local determinability
 #: and :func:`least_translation`).
 LOCAL_MIN_SCATTER = 0.002
+#: The distinctiveness test's residuals count at least this many voxels (the noise level).
+AMBIGUITY_FLOOR = 0.1
 
 
 def rotation_angle(R: np.ndarray) -> np.ndarray:

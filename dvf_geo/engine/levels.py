@@ -19,8 +19,8 @@ from ..config import RunConfig
 from .coarse2d import LiftedMatches, patch_votes
 from .coarse3d import PointMatches, centroids, patch_candidates
 from .epoch import Epoch, TileMatches
-from .fine import (LOCAL_MIN_SCATTER, Anchors, ambiguity, apply, icp, least_translation,
-                   normal_spread, ransac)
+from .fine import (AMBIGUITY_FLOOR, LOCAL_MIN_SCATTER, Anchors, ambiguity, apply, icp,
+                   least_translation, normal_spread, ransac)
 from .groups import argmin_by, expand_groups, pair_of_matches, rank_in_group
 from .refine import madd, madd_accept
 from .residual import patch_adjacency
@@ -174,7 +174,7 @@ def estimate_level(src: Epoch, tgt: Epoch, lab_s: np.ndarray, lab_t: np.ndarray,
     R, t, frac, rmse = icp(src.ds.xyz[vox], lab_s[vox], scorer.R, scorer.t, *args)
     amb = ambiguity(src.ds.xyz[vox], lab_s[vox], src.normals[vox], R, t, tree, tgt.ds.xyz,
                     tgt.normals, fc.ambiguity_shift * v, fc.inlier_factor * v,
-                    fc.ambiguity_floor * v)
+                    AMBIGUITY_FLOOR * v)
     st["distinctiveness_quartiles"] = np.round(np.percentile(amb, [25, 50, 75]), 3).tolist()
     anchored = np.zeros(ns, bool)
     flat = np.flatnonzero(amb < fc.min_distinctiveness)

@@ -15,12 +15,15 @@ from scipy.spatial import cKDTree
 from ..config import RunConfig
 from .coarse3d import PointMatches, feature_matches
 from .epoch import Epoch, TileMatches
-from .fine import ambiguity, apply, rotation_angle
+from .fine import AMBIGUITY_FLOOR, ambiguity, apply, rotation_angle
 from .groups import heavy_labels
 from .integrate import fill_motions, motion_key, reference_residual, window_residual
 from .levels import estimate_level
 from .objects import adopt_object_motions, give_object_motions, register_components, within_extent
 from .residual import components, unexplained_target
+
+#: Unexplained voxels at most this many voxels apart belong to one component.
+RESIDUAL_EDGE = 2.0
 
 
 def unexplained_pass(src: Epoch, tgt: Epoch, estimated: np.ndarray, R: np.ndarray,
@@ -39,7 +42,7 @@ def unexplained_pass(src: Epoch, tgt: Epoch, estimated: np.ndarray, R: np.ndarra
     ``points`` holds both epochs' original points (local frame).
     """
     v, fc = src.ds.size, cfg.fine
-    edge, inl = fc.residual_edge_factor * v, fc.inlier_factor * v
+    edge, inl = RESIDUAL_EDGE * v, fc.inlier_factor * v
     # voxels without an estimate that fit the target where they are (the ground around a
     # boulder, in patches the boulder spoilt) are not unexplained: no motion is needed
     args = (src.ds.xyz, src.neighbours)
@@ -202,7 +205,7 @@ def _keep_verified(src: Epoch, tgt: Epoch, part: dict, matches: PointMatches, tr
     group = group.ravel()                      # one group per distinct motion
     amb = ambiguity(src.ds.xyz[got], group, src.normals[got], part["R"][got[first]],
                     part["t"][got[first]], tree, tgt.ds.xyz, tgt.normals,
-                    fc.ambiguity_shift * v, fc.inlier_factor * v, fc.ambiguity_floor * v)
+                    fc.ambiguity_shift * v, fc.inlier_factor * v, AMBIGUITY_FLOOR * v)
     slot = np.full(len(part["valid"]), -1)
     slot[got] = group
     on = slot[matches.src] >= 0

@@ -19,6 +19,9 @@ from ..camera import CameraModel, ImagePose, project, read_colmap_model, read_im
 from ..camera.model import Camera
 from ..errors import CameraModelError
 
+#: With no fixed number of images, each image taken sees at least this share of the tile's
+#: points that the images before it do not.
+MIN_NEW_SHARE = 0.05
 #: Overlap of the crop windows (share of a window): a motion within the maximum
 #: displacement moves the ground by at most its projected length, which the overlap absorbs.
 CROP_OVERLAP = 0.5
@@ -118,7 +121,7 @@ def _views(xyz: np.ndarray, images: ImageSet, origin: np.ndarray, spacing: float
 
 
 def select_images(xyz: np.ndarray, images: ImageSet, origin: np.ndarray, spacing: float,
-                  k: int, min_new_share: float = 0.05) -> list[View]:
+                  k: int, min_new_share: float = MIN_NEW_SHARE) -> list[View]:
     """The images of one epoch that see most of a tile's points.
 
     Parameters
