@@ -95,6 +95,12 @@ def machine_bytes() -> int:
     return min(total, limit) if limit else total
 
 
+def budget_bytes(budget: int | None) -> int:
+    """The memory budget in force: ``budget`` (bytes, ``--memory``) or :data:`SHARE` of the
+    machine's memory."""
+    return budget if budget is not None else int(SHARE * machine_bytes())
+
+
 def gigabytes(n: float) -> str:
     return f"{n / 1e9:.1f} GB"
 
@@ -134,7 +140,7 @@ def plan_memory(needs: list[int], budget: int | None, workers: int | None,
     estimates with the engine's helper process (tiles in this process): it runs only where
     they fit too.
     """
-    budget = budget if budget is not None else int(SHARE * machine_bytes())
+    budget = budget_bytes(budget)
     largest = max(needs, default=0)
     worst = needs.index(largest) if needs else 0
     hint = ("lower --max-displacement or [tiling] max_points_per_tile, or raise --memory")
@@ -163,7 +169,7 @@ def check_series_memory(points: int, pairs: int, budget: int | None) -> int:
     """The series' estimated peak (reading the pairs back, adjusting, writing); a
     :class:`ResourceError` before any work where it exceeds the budget."""
     need = BASE_BYTES + points * pairs * SERIES_PAIR_BYTES
-    budget = budget if budget is not None else int(SHARE * machine_bytes())
+    budget = budget_bytes(budget)
     if need > budget:
         raise ResourceError(f"the series' adjustment of {points} reference points over "
                             f"{pairs} pairs needs about {gigabytes(need)} of memory, more "

@@ -32,7 +32,7 @@ from ..atomic import (
 )
 from ..config import RunConfig
 from ..dimensions import COVARIANCE_NAMES, DETERMINED_LIMIT, stored_covariance, trace_below
-from ..engine.beside import Beside
+from ..engine.beside import Beside, allowed
 from ..errors import InputError
 from ..io import read_points
 from ..io.stream import EpochFile
@@ -45,7 +45,7 @@ from ..products.series_report import write_series_report
 from ..progress import silent
 from ..resolution import RESOLUTION_SAMPLE, mean_resolution
 from ..timing import Timer
-from .memory import check_series_memory, parse_size
+from .memory import budget_bytes, check_series_memory, parse_size
 from .records import versions
 from .prepared import keep_only
 from .run import PRODUCTS as PAIR_PRODUCTS
@@ -181,9 +181,8 @@ def run_pairs(order: list[tuple[int, int]], epochs: tuple[Epoch, ...], out: Path
     from dask.distributed import as_completed
 
     from .cluster import connect
-    from .memory import SHARE, machine_bytes
 
-    budget = parse_size(memory, "--memory") or int(SHARE * machine_bytes())
+    budget = budget_bytes(parse_size(memory, "--memory"))
     limit = parse_size(worker_memory, "--worker-memory")
     if scheduler is None:
         limit = min(limit or budget // workers, budget // workers)
@@ -406,7 +405,10 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
                 "reference": {"file": str(epochs[0].file), "datetime": iso(epochs[0].time),
                               "points": len(cloud)},
             }
-            report = Beside(write_series_report, stage / "report.html", field, info)
+            # the helper holds a copy of the field (a fraction of the series' estimate):
+            # only where the budget has room for it, else the report is drawn here
+            with allowed(2 * need <= budget_bytes(parse_size(memory, "--memory"))):
+                report = Beside(write_series_report, stage / "report.html", field, info)
             with timer.stage("write"):
                 write_series_laz(stage / "series.laz", field)
                 info["gpkg"] = pending_gpkg.result()

@@ -180,18 +180,21 @@ def test_pairs_on_dask_give_the_same_field(done, scene, tmp_path):
 def test_the_report_drawn_beside_is_the_one_drawn_here(done, scene, tmp_path):
     """The helper process draws the report while the LAZ is written; without it (an
     embedding application, or disabled) this process draws the same page."""
-    out, _ = done
+    out, info = done
+    tight = str(int(1.5 * info["memory_estimate_bytes"]))   # no room for the helper's copy
     pages = []
-    for on in (True, False):
-        copy = tmp_path / f"helper-{on}"
+    for on, memory in ((True, "auto"), (False, "auto"), (True, tight)):
+        copy = tmp_path / f"helper-{on}-{memory}"
         shutil.copytree(out, copy)
         with beside.allowed(on):
             info = series(read_manifest(scene / "epochs.csv"), copy, overwrite=True,
-                          log=lambda m: None)
+                          log=lambda m: None, memory=memory)
         assert info["pairs_computed"] == 0 and info["gpkg"]["trajectories"] > 0
+        if memory == tight:
+            assert beside.helper_pid() is None          # drawn here
         page = (copy / "report.html").read_text()
         pages.append(re.sub(r"\d{4}-\d\d-\d\d \d\d:\d\d UTC", "", page))
-    assert pages[0] == pages[1] and pages[0].count("<img") >= 2
+    assert pages[0] == pages[1] == pages[2] and pages[0].count("<img") >= 2
 
 
 def test_dated_stations_are_compared_per_epoch(done, scene, tmp_path):
