@@ -160,22 +160,14 @@ def _thin(xyz: np.ndarray, valid: np.ndarray, target: int) -> np.ndarray:
     return idx[grid_pick(xyz[idx], grid_size_for(xyz[idx], target))]
 
 
-class SeriesLayers:
-    """``series.gpkg``: the time-enabled POINTZ layer ``epochs`` (one feature per thinned
-    point and epoch, E0 included at zero, ``epoch_time`` the epoch's UTC date-time, geometry
-    at the E0 position) and the LINESTRINGZ layer ``trajectories`` (p + x_i through the
-    epochs with a full vector); ``info``: what they hold.
-
-    Built from the field (which holds the interpreter) apart from :meth:`write` (GDAL's
-    work, which does not: a thread can write them while the interpreter goes on)."""
-
-    def __init__(self, field: SeriesField) -> None:
-        self.layers, self.styles, self.info = _series_layers(field)
-
-    def write(self, path: str | os.PathLike) -> Path:
-        """Write the GeoPackage, atomically."""
-        return write_layers(path, self.layers, {"epochs": "Point Z",
-                                                "trajectories": "LineString Z"}, self.styles)
+def write_series_gpkg(path: str | os.PathLike, field: SeriesField) -> dict:
+    """Write ``series.gpkg`` atomically: the time-enabled POINTZ layer ``epochs`` (one
+    feature per thinned point and epoch, E0 included at zero, ``epoch_time`` the epoch's UTC
+    date-time, geometry at the E0 position) and the LINESTRINGZ layer ``trajectories``
+    (p + x_i through the epochs with a full vector); what they hold."""
+    layers, styles, info = _series_layers(field)
+    write_layers(path, layers, {"epochs": "Point Z", "trajectories": "LineString Z"}, styles)
+    return info
 
 
 def _series_layers(field: SeriesField) -> tuple[dict, dict, dict]:

@@ -40,7 +40,7 @@ from ..io.table import iso
 from ..linalg import eigvalsh3
 from ..products.compare import compare, read_stations
 from ..products.evaluate import match_points
-from ..products.series import SeriesField, SeriesLayers, write_series_laz
+from ..products.series import SeriesField, write_series_gpkg, write_series_laz
 from ..products.series_report import write_series_report
 from ..progress import silent
 from ..resolution import RESOLUTION_SAMPLE, mean_resolution
@@ -321,13 +321,6 @@ def _full(d: np.ndarray, cov: np.ndarray) -> np.ndarray:
     return out
 
 
-def _write_layers(field: SeriesField, path: Path) -> dict:
-    """Write ``series.gpkg``; what its layers hold."""
-    layers = SeriesLayers(field)
-    layers.write(path)
-    return layers.info
-
-
 def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = False,
            progress=silent, log=print, workers: int | None = None,
            scheduler: str | None = None, worker_memory: str = "auto",
@@ -389,7 +382,7 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
                 counts = field.counts()
                 # the GeoPackage is made on a thread and the report drawn in the helper
                 # process while the LAZ is written
-                pending_gpkg = pool.submit(_write_layers, field, stage / "series.gpkg")
+                pending_gpkg = pool.submit(write_series_gpkg, stage / "series.gpkg", field)
             info = {
                 "dvf_geo": __version__, "versions": versions(), "config": cfg.to_dict(),
                 "epochs": [{"index": k, **e.to_dict()} for k, e in enumerate(epochs)],
