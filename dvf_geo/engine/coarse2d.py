@@ -288,12 +288,12 @@ def lifted_matches(pairs: list[CropPair], src_images: ImageSet, tgt_images: Imag
     parts, n_lift, offsets = [], 0, {}
     for sv, tv, uv_s, uv_t, score in by_images.values():
         uv_s, uv_t, score = np.vstack(uv_s), np.vstack(uv_t), np.concatenate(score)
+        lift_t = lifter(tv, tgt_xyz, tgt_normals)
         i, P = lifter(sv, src_xyz, src_normals)(uv_s, pixel_threshold)
-        j, Q = lifter(tv, tgt_xyz, tgt_normals)(uv_t, pixel_threshold)
+        j, Q = lift_t(uv_t, pixel_threshold)
         ok = (i >= 0) & (j >= 0)
         pose = None
         if correct_poses:
-            lift_t = lifter(tv, tgt_xyz, tgt_normals)
             measured, j, Q = _measure_pose(P, uv_t, i, j, Q, lift_t, tv, geo, pixel_threshold,
                                            rng)
             offsets[f"{sv.name}->{tv.name}"] = None if measured is None else measured.summary()
