@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from dataclasses import field as dataclass_field
 from datetime import datetime
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -69,6 +70,17 @@ class SeriesField:
             self._cache[name] = _vector(getattr(self.traj, name),
                                         getattr(self.traj, name + "_cov"))
         return self._cache[name]
+
+    def for_report(self) -> SeriesField:
+        """A copy holding only what the report reads (the points' positions, each epoch's
+        vector, LoD95 and significance, the velocity and the closure test): a fifth of the
+        field, for another process to draw it from."""
+        cache = {i: {k: self.epoch(i)[k] for k in ("d", "lod", "sig")}
+                 for i in range(1, self.n + 1)}
+        cache["velocity"] = {"d": self.rate("velocity")["d"]}
+        traj = SimpleNamespace(dof=self.traj.dof, closure=self.traj.closure)
+        return SeriesField(PointCloud(self.cloud.xyz, crs=self.cloud.crs), self.times, traj,
+                           np.empty((0, 3)), self.unit, None, cache)
 
     def counts(self) -> dict:
         """Points with a vector, a normal distance, a significant vector per epoch, and the

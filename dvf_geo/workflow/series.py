@@ -398,10 +398,12 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
                 "reference": {"file": str(epochs[0].file), "datetime": iso(epochs[0].time),
                               "points": len(cloud)},
             }
-            # the helper holds a copy of the field (a fraction of the series' estimate):
-            # only where the budget has room for it, else the report is drawn here
+            # the helper holds a copy of what the report reads (a fifth of the field, a
+            # fraction of the series' estimate): only where the budget has room for it,
+            # else the report is drawn here
             with allowed(2 * need <= budget_bytes(parse_size(memory, "--memory"))):
-                report = Beside(write_series_report, stage / "report.html", field, info)
+                report = Beside(write_series_report, stage / "report.html",
+                                field.for_report(), info)
             with timer.stage("write"):
                 write_series_laz(stage / "series.laz", field)
                 info["gpkg"] = pending_gpkg.result()

@@ -265,20 +265,26 @@ def _definite(M: np.ndarray, floor: float) -> np.ndarray:
     return ok
 
 
-def _solve(normal: np.ndarray, rhs: np.ndarray):
-    """Pseudo-inverse solution, covariance (free directions get FREE_VARIANCE), the number
-    of determined directions and the log-determinant over them, of batched normal
-    equations. Fully determined systems are solved by Cholesky, the others in their
+def _solve(normal: np.ndarray, rhs: np.ndarray, with_cov: bool = True,
+           with_logdet: bool = True):
+    """Pseudo-inverse solution, covariance (free directions get FREE_VARIANCE; None unless
+    ``with_cov``), the number of determined directions and the log-determinant over them
+    (NaN for the fully determined systems unless ``with_logdet``), of batched normal
+    equations. Fully determined systems are solved directly, the others in their
     eigenbases."""
     N, U = rhs.shape
     full = _definite(normal, 1.0 / DETERMINED_LIMIT)
     sol, cov = np.empty((N, U)), np.empty((N, U, U))
-    rank, logdet = np.full(N, U), np.empty(N)
+    rank, logdet = np.full(N, U), np.full(N, np.nan)
     if full.any():
-        L = np.linalg.cholesky(normal[full])
-        cov[full] = np.linalg.inv(normal[full])
-        sol[full] = (cov[full] @ rhs[full, :, None])[..., 0]
-        logdet[full] = 2 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(1)
+        if with_cov:
+            cov[full] = np.linalg.inv(normal[full])
+            sol[full] = (cov[full] @ rhs[full, :, None])[..., 0]
+        else:
+            sol[full] = np.linalg.solve(normal[full], rhs[full, :, None])[..., 0]
+        if with_logdet:
+            L = np.linalg.cholesky(normal[full])
+            logdet[full] = 2 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(1)
     rest = ~full
     if rest.any():
         mu, W = np.linalg.eigh(normal[rest])
@@ -289,7 +295,7 @@ def _solve(normal: np.ndarray, rhs: np.ndarray):
         cov[rest] = (W * np.where(det, inv, FREE_VARIANCE)[:, None, :]) @ Wt
         rank[rest] = det.sum(1)
         logdet[rest] = np.where(det, np.log(np.where(det, mu, 1.0)), 0.0).sum(1)
-    return sol, cov, rank, logdet
+    return sol, cov if with_cov else None, rank, logdet
 
 
 def _normal_equations(w: _Gram, share: float, with_logdet: bool = False):
@@ -314,14 +320,16 @@ def _normal_equations(w: _Gram, share: float, with_logdet: bool = False):
     return (normal + normal.transpose(0, 2, 1)) / 2, rhs, yy, logdet
 
 
-def _fit(normal: np.ndarray, rhs: np.ndarray, yy: np.ndarray, H: np.ndarray | None = None):
+def _fit(normal: np.ndarray, rhs: np.ndarray, yy: np.ndarray, H: np.ndarray | None = None,
+         likelihood: bool = False):
     """GLS fit from the normal equations (:func:`_normal_equations`) of the parameters
     ``H`` (U, k) maps to the design's (all of them where None): solution, covariance,
     residual χ², the number of determined parameters and the log-determinant of the normal
-    matrix over them."""
+    matrix over them (``likelihood``: the log-determinant instead of the covariance)."""
     if H is not None:
         normal, rhs = H.T @ normal @ H, rhs @ H
-    sol, cov, rank, logdet = _solve(normal, rhs)
+    sol, cov, rank, logdet = _solve(normal, rhs, with_cov=not likelihood,
+                                    with_logdet=likelihood)
     t2 = yy - 2 * np.einsum("nu,nu->n", sol, rhs) \
         + np.einsum("nu,nuv,nv->n", sol, normal, sol)
     return sol, cov, np.maximum(t2, 0.0), rank, logdet
@@ -331,7 +339,7 @@ def _adjust_chunk(w: _Gram, times, share: float, with_rates: bool = True) -> dic
     """Adjust one chunk of points at the shared share ``share``: see :func:`adjust`."""
     N, n = len(w.yy), w.AA.shape[-1] // 3
     *equations, log_r = _normal_equations(w, share, with_logdet=not with_rates)
-    x, cx, t2, rank, logdet = _fit(*equations)
+    x, cx, t2, rank, logdet = _fit(*equations, likelihood=not with_rates)
     dof = np.maximum(w.rows - rank, 0)
     out = {"x": x.reshape(N, n, 3), "cov_full": cx, "chi2": t2, "dof": dof}
     if not with_rates:                  # the components' likelihood: log |R| |AᵀR⁻¹A|
