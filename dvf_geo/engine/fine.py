@@ -50,16 +50,22 @@ def kabsch(p: np.ndarray, q: np.ndarray, group: np.ndarray, n: int,
         for b in range(3):
             H[:, a, b] = np.bincount(group, w * pc[:, a] * qc[:, b], minlength=n)
     U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.einsum("nji,nkj->nik", Vt, U)))
+    # det(V Uᵀ) = det(V) det(U): the sign that makes R a rotation
+    d = np.sign(det3(U) * det3(Vt))
     d[d == 0] = 1.0
-    D = np.zeros((n, 3, 3))
-    D[:, 0, 0] = D[:, 1, 1] = 1.0
-    D[:, 2, 2] = d
-    R = np.einsum("nji,njk,nlk->nil", Vt, D, U)     # V D U^T
+    Vt[:, 2, :] *= d[:, None]                        # D Vᵀ, D = diag(1, 1, d)
+    R = np.einsum("nji,nlj->nil", Vt, U)             # V D Uᵀ
     R[~ok] = np.eye(3)
     t = mq - np.einsum("nij,nj->ni", R, mp)
     t[~ok] = 0.0
     return R, t, ok
+
+
+def det3(A: np.ndarray) -> np.ndarray:
+    """(N,) determinants of (N, 3, 3) matrices (cofactor expansion)."""
+    return (A[:, 0, 0] * (A[:, 1, 1] * A[:, 2, 2] - A[:, 1, 2] * A[:, 2, 1])
+            - A[:, 0, 1] * (A[:, 1, 0] * A[:, 2, 2] - A[:, 1, 2] * A[:, 2, 0])
+            + A[:, 0, 2] * (A[:, 1, 0] * A[:, 2, 1] - A[:, 1, 1] * A[:, 2, 0]))
 
 
 def apply(R: np.ndarray, t: np.ndarray, group: np.ndarray, p: np.ndarray) -> np.ndarray:
