@@ -94,20 +94,20 @@ def _planes(support: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def _graph(neighbours: np.ndarray, distances: np.ndarray, k_graph: int, n: int):
-    """Undirected edge list (i < j, unique) with weights 1 / (1 + d / mean d)."""
+    """Undirected edge list (i < j, unique, in (i, j) order) with weights
+    1 / (1 + d / mean d)."""
     k = min(k_graph, neighbours.shape[1])
     src = np.repeat(np.arange(n), k)
     dst = neighbours[:, :k].ravel()
     d = distances[:, :k].ravel()
-    a, b = np.minimum(src, dst), np.maximum(src, dst)
-    key = a.astype(np.int64) * n + b
-    # one edge per key, in key order (an edge found from both ends has the same distance
-    # both times, so which of the two is kept does not matter; a plain argsort is 3x
-    # faster than np.unique's stable one)
-    order = np.argsort(key)
-    sk = key[order]
-    first = order[np.r_[True, sk[1:] != sk[:-1]]]
-    a, b, d = a[first], b[first], d[first]
+    # an edge found from both ends (the same distance both times) is kept from its lower
+    # end: a downward edge goes where its upper end is not among the lower end's neighbours
+    keep = src <= dst
+    down = np.flatnonzero(~keep)
+    keep[down] = ~(neighbours[dst[down], :k] == src[down, None]).any(axis=1)
+    a, b, d = np.minimum(src, dst)[keep], np.maximum(src, dst)[keep], d[keep]
+    order = np.argsort(a.astype(np.int64) * n + b)
+    a, b, d = a[order], b[order], d[order]
     w = 1.0 / (1.0 + d / max(d.mean(), 1e-12))
     return a, b, w
 

@@ -78,6 +78,25 @@ def test_partition_levels_get_coarser_and_drop_small():
         assert len(np.unique(pairs[:, 0])) == len(pairs)
 
 
+def test_partition_graph_holds_each_undirected_edge_once_in_order():
+    """The k-NN graph's edges (duplicated points, hence self-loops, included) against a
+    plain set of the undirected pairs."""
+    from dvf_geo.engine.partition import _graph
+
+    rng = np.random.default_rng(5)
+    xyz = rng.random((400, 3))
+    xyz = np.vstack([xyz, xyz[:30]])                     # duplicates
+    dist, idx = cKDTree(xyz).query(xyz, k=9)
+    nbr, dist = idx[:, 1:], dist[:, 1:]
+    a, b, w = _graph(nbr, dist, 6, len(xyz))
+    want = sorted({(min(i, j), max(i, j)) for i in range(len(xyz)) for j in nbr[i, :6]})
+    assert list(zip(a.tolist(), b.tolist())) == want
+    d = {(min(i, j), max(i, j)): dist[i, c] for i in range(len(xyz))
+         for c, j in enumerate(nbr[i, :6])}
+    dd = np.array([d[e] for e in want])
+    assert np.allclose(w, 1.0 / (1.0 + dd / dd.mean()))
+
+
 _PARTITION_SCRIPT = """
 import sys, numpy as np
 from dvf_geo.config import PartitionConfig
