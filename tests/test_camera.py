@@ -188,15 +188,18 @@ GOOD_IMG = "1 1 0 0 0 0 0 0 1 a.png\n\n"
 
 
 @pytest.mark.parametrize("cameras,images,fname,pattern", [
-    ("1 FISHEYE_X 40 30 1 2 3\n", GOOD_IMG, "cameras.txt", "line 1: unknown camera model 'FISHEYE_X'"),
+    ("1 FISHEYE_X 40 30 1 2 3\n", GOOD_IMG, "cameras.txt",
+     "line 1: unknown camera model 'FISHEYE_X'"),
     ("# c\n1 PINHOLE 40 30 50 50 19.5\n", GOOD_IMG, "cameras.txt", "line 2: model PINHOLE needs 8"),
     ("1 PINHOLE 40 30 50 5o 19.5 14.5\n", GOOD_IMG, "cameras.txt", "line 1: '5o' is not a number"),
     ("1 PINHOLE 40.5 30 50 50 19.5 14.5\n", GOOD_IMG, "cameras.txt", "line 1: '40.5' is not an"),
     (GOOD_CAM + GOOD_CAM, GOOD_IMG, "cameras.txt", "line 2: duplicate camera id 1"),
     (GOOD_CAM, "1 1 0 0 0 0 0 1 a.png\n\n", "images.txt", "line 1: expected 10 fields"),
     (GOOD_CAM, "1 1 0 0 x 0 0 0 1 a.png\n\n", "images.txt", "line 1: 'x' is not a number"),
-    (GOOD_CAM, "#\n1 1 0 0 0 0 0 0 7 a.png\n\n", "images.txt", "line 2: image 1 refers to unknown camera id 7"),
-    (GOOD_CAM, GOOD_IMG + "1 1 0 0 0 0 0 0 1 b.png\n\n", "images.txt", "line 3: duplicate image id 1"),
+    (GOOD_CAM, "#\n1 1 0 0 0 0 0 0 7 a.png\n\n", "images.txt",
+     "line 2: image 1 refers to unknown camera id 7"),
+    (GOOD_CAM, GOOD_IMG + "1 1 0 0 0 0 0 0 1 b.png\n\n", "images.txt",
+     "line 3: duplicate image id 1"),
     (GOOD_CAM, "1 0 0 0 0 0 0 0 1 a.png\n\n", "images.txt", "line 1: .*quaternion"),
 ])
 def test_bad_model_files(tmp_path, cameras, images, fname, pattern) -> None:

@@ -42,8 +42,10 @@ def kabsch(p: np.ndarray, q: np.ndarray, group: np.ndarray, n: int,
     W = np.bincount(group, w, minlength=n)
     ok = W >= 3
     Wd = np.where(ok, W, 1.0)
-    mp = np.column_stack([np.bincount(group, w * p[:, k], minlength=n) for k in range(3)]) / Wd[:, None]
-    mq = np.column_stack([np.bincount(group, w * q[:, k], minlength=n) for k in range(3)]) / Wd[:, None]
+    mp = np.column_stack([np.bincount(group, w * p[:, k], minlength=n)
+                          for k in range(3)]) / Wd[:, None]
+    mq = np.column_stack([np.bincount(group, w * q[:, k], minlength=n)
+                          for k in range(3)]) / Wd[:, None]
     pc, qc = p - mp[group], q - mq[group]
     H = np.empty((n, 3, 3))
     for a in range(3):

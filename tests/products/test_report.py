@@ -96,7 +96,8 @@ def test_dvf_extras_and_escaping(c2c_run, tmp_path):
     (run_dir / "run.json").write_text(json.dumps(info))
     text = write_report(run_dir).read_text(encoding="utf-8")
     assert "<script>" not in text and "&lt;script&gt;" in text
-    assert "and image-anchored points" in text and "<td>skipped</td>" in text and "<td>img/s</td>" in text
+    assert "and image-anchored points" in text and "<td>skipped</td>" in text
+    assert "<td>img/s</td>" in text
 
 
 def test_bad_input(c2c_run, tmp_path):
