@@ -234,6 +234,7 @@ def test_mutual_nearest_is_xfeats_matching():
     a = torch.nn.functional.normalize(torch.randn(2048, 64, generator=g), dim=1)
     b = torch.nn.functional.normalize(a[torch.randperm(2048, generator=g)[:1900]]
                                       + 0.05 * torch.randn(1900, 64, generator=g), dim=1)
+    a = torch.cat([a, a[:10]])          # equal rows in another block: the first one wins
     for threshold in (0.9, 0.0):
         i0, i1 = XFeat.match(None, a, b, threshold)
         j0, j1, cos = mutual_nearest(a, b, threshold)
