@@ -72,11 +72,12 @@ def det3(A: np.ndarray) -> np.ndarray:
 
 def apply(R: np.ndarray, t: np.ndarray, group: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Transform points by their group's motion."""
-    M = np.concatenate([R.reshape(-1, 9), t], axis=1)[group]   # one gather, (Q, 12)
+    # the twelve numbers of each motion gathered as twelve contiguous rows (12, Q)
+    M = np.concatenate([R.reshape(-1, 9), t], axis=1).T.copy()[:, group]
     out = np.empty_like(p)
     for i in range(3):
-        out[:, i] = (M[:, 3 * i] * p[:, 0] + M[:, 3 * i + 1] * p[:, 1]
-                     + M[:, 3 * i + 2] * p[:, 2] + M[:, 9 + i])
+        out[:, i] = (M[3 * i] * p[:, 0] + M[3 * i + 1] * p[:, 1]
+                     + M[3 * i + 2] * p[:, 2] + M[9 + i])
     return out
 
 
