@@ -11,6 +11,7 @@ from dvf_geo.engine.fine import (
     LOCAL_MIN_SCATTER,
     ambiguity,
     apply,
+    det3,
     icp,
     kabsch,
     least_translation,
@@ -158,6 +159,10 @@ def test_kabsch_ransac_icp_recover_motions():
     q = apply(R, t, g, p)
     R1, t1, ok = kabsch(p, q, g, G)
     assert ok.all() and np.abs(R1 - R).max() < 1e-10 and np.abs(t1 - t).max() < 1e-9
+    flat = p * [1.0, 1.0, 0.0]          # coplanar: the SVD alone may give a reflection
+    Rf, _, _ = kabsch(flat, apply(R, t, g, flat), g, G)
+    assert np.abs(Rf - R).max() < 1e-9 and np.allclose(det3(Rf), 1.0)
+    assert np.allclose(det3(R1), np.linalg.det(R1))
     noisy = q.copy()
     bad = rng.random(len(q)) < 0.6
     noisy[bad] = rng.uniform(-6, 6, (bad.sum(), 3))
