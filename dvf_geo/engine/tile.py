@@ -107,8 +107,13 @@ def estimate_tile(src_xyz: np.ndarray, tgt_xyz: np.ndarray, cfg: RunConfig,
     descriptor = None if use2d and mode == "2d" else make_descriptor(cfg.descriptor)
     progress("partition and descriptors", 0.05)
     with timer.stage("partition_descriptors"):
+        # the target epoch in the helper beside the source's (a store of prepared epochs
+        # counts its own hits here, so it prepares both here)
+        target = Beside(prepare, t_local, tgt_grey, voxel, grid0, cfg, descriptor) \
+            if prepare is prepare_epoch else None
         src = prepare(s_local, src_grey, voxel, grid0, cfg, descriptor)
-        tgt = prepare(t_local, tgt_grey, voxel, grid0, cfg, descriptor)
+        tgt = target.result() if target is not None else \
+            prepare(t_local, tgt_grey, voxel, grid0, cfg, descriptor)
     progress("point matches", 0.4)
     with timer.stage("point_matches"):
         i, j, c = feature_matches(src.ds.xyz[src.kp], src.feat, tgt.ds.xyz[tgt.kp], tgt.feat,
