@@ -1,7 +1,8 @@
 """Work beside the tile's own: one helper process that takes a share of a tile's stages.
 
-Most of a tile's stages are numpy and Python on one core; a second process computes the
-coarser partition levels while this one computes the finest, so both cores work. The
+Most of a tile's stages are numpy and Python on one core; a second process prepares the
+target epoch while this one prepares the source's, and computes the coarser partition
+levels while this one computes the finest, so both cores work. The
 helper is used only where the process may use two cores and is not itself one of several
 Dask workers (they already keep the cores busy). Its results are exactly those of the same
 call in this process, which is where the work falls back to when the helper cannot run it
