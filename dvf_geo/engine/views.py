@@ -121,7 +121,7 @@ def _views(xyz: np.ndarray, images: ImageSet, origin: np.ndarray, spacing: float
 
 
 def select_images(xyz: np.ndarray, images: ImageSet, origin: np.ndarray, spacing: float,
-                  k: int, min_new_share: float = MIN_NEW_SHARE) -> list[View]:
+                  k: int) -> list[View]:
     """The images of one epoch that see most of a tile's points.
 
     Parameters
@@ -136,7 +136,7 @@ def select_images(xyz: np.ndarray, images: ImageSet, origin: np.ndarray, spacing
         Point spacing (m), sizes the z-buffer.
     k
         Images to keep, best first by visible points; 0: greedily, each image adding at
-        least ``min_new_share`` of the tile's points not seen by the images before it.
+        least :data:`MIN_NEW_SHARE` of the tile's points not seen by the images before it.
     """
     views = _views(xyz, images, origin, spacing)
     counts = np.array([v.visible.sum() for v in views])
@@ -149,7 +149,7 @@ def select_images(xyz: np.ndarray, images: ImageSet, origin: np.ndarray, spacing
     while left:
         gain = np.array([np.count_nonzero(views[i].visible & ~seen) for i in left])
         b = int(np.argmax(gain))
-        if gain[b] == 0 or gain[b] < min_new_share * len(xyz):
+        if gain[b] == 0 or gain[b] < MIN_NEW_SHARE * len(xyz):
             break
         chosen.append(views[left[b]])
         seen |= views[left.pop(b)].visible
