@@ -428,8 +428,9 @@ def from_dict(data: dict, cls=RunConfig, where: str = ""):
     if unknown:
         key = f"{where}{unknown[0]}"
         if key in RETIRED:
-            raise ConfigError(f"{key!r} is no longer an option (a constant of the engine "
-                              "since an earlier version): remove it")
+            raise ConfigError(f"{key!r} is no longer an option (retired in an earlier "
+                              "version: a constant of the engine, or gone with what it "
+                              "tuned): remove it")
         raise ConfigError(f"unknown setting {key!r}")
     kwargs = {}
     for key, value in data.items():
