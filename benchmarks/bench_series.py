@@ -13,8 +13,8 @@ finished, run it again (the resume: the pairs recomputed are counted), append th
   passes, and whether the points that fail have a truly wrong pair;
 - time per added epoch against two pairwise runs (``dvfgeo run`` of the direct and the
   consecutive pair of the last epoch, with their products, timed in the same session): the
-  append's wall time, and the marginal cost (its two pairs plus the growth of the series'
-  own work from n-1 to n epochs);
+  append's wall time, and the marginal cost (the wall time of its two pairs plus the growth
+  of the series' own work from n-1 to n epochs);
 - M3C2 (py4dgeo) on the last direct pair: its normal distances' accuracy against the truth's
   normal component, beside the series' normal distances at the last epoch.
 
@@ -196,7 +196,9 @@ def main() -> None:
         own = {k: i["timings_s"]["total"] - i["timings_s"]["pairs"]
                for k, i in (("first", first), ("all", info))}
         two = pairwise(scene, root / f"pairwise-{args.preset}-{seed}-{n_epochs}", n)
-        new_pairs = pair_s[f"E0-E{n}"] + pair_s[f"E{n - 1}-E{n}"]
+        # the append's pairs stage: its two new pairs (at once where they can run so) and
+        # the others read back; not the sum of the two pairs' own times, which overlap
+        new_pairs = info["timings_s"]["pairs"]
         res = info["pairs"][0]["mean_resolution_m"]
         results[spec] = {
             **ev, "m3c2_last": m3c2_last(scene, out, n, res),

@@ -1,17 +1,18 @@
 """Work beside the tile's own: one helper process that takes a share of a tile's stages.
 
 Most of a tile's stages are numpy and Python on one core; a second process prepares the
-target epoch while this one prepares the source's, and computes the coarser partition
-levels while this one computes the finest, so both cores work. The
-helper is used only where the process may use two cores and is not itself one of several
-Dask workers (they already keep the cores busy). Its results are exactly those of the same
-call in this process, which is where the work falls back to when the helper cannot run it
-(disabled, killed, out of memory).
+target epoch while this one prepares the source's, computes the coarser partition
+levels while this one computes the finest, and estimates one of a series' pairs while this
+one estimates another, so both cores work. The helper is used only where the process may
+use two cores and is not itself one of several Dask workers (they already keep the cores
+busy). Its results are exactly those of the same call in this process, which is where the
+work falls back to when the helper cannot run it (disabled, killed, out of memory).
 
 The helper is a plain Python child (:data:`_BOOT`) that reads pickled calls from its
 standard input and writes their results to its standard output: unlike
 multiprocessing's children it never imports the caller's main module, so a script without
-an ``if __name__ == "__main__"`` guard is not run twice.
+an ``if __name__ == "__main__"`` guard is not run twice. It ends when its caller does, also
+in the middle of a call, and starts no helper of its own.
 """
 
 from __future__ import annotations
@@ -23,16 +24,19 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from contextlib import contextmanager
 from typing import Callable
 
 from ..parallel import cores as _cores
 from ..parallel import in_dask_worker as _in_dask_worker
 
-_BOOT = ("import pickle, sys; sys.path[:] = pickle.load(sys.stdin.buffer); "
-         "from dvf_geo.engine.beside import _serve; _serve()")
+_BOOT = ("import pickle, sys; sys.path[:], parent = pickle.load(sys.stdin.buffer); "
+         "from dvf_geo.engine.beside import _serve; _serve(parent)")
 #: The interpreter can start the helper (not an application embedding Python).
 _PYTHON = re.compile(r"python[0-9.]*(\.exe)?", re.IGNORECASE)
+#: How often the helper looks whether its caller is still there (seconds).
+WATCH_SECONDS = 0.2
 _HELPER: _Helper | None = None
 _ENABLED = True
 
@@ -64,7 +68,7 @@ class _Helper:
         self.proc = subprocess.Popen([sys.executable, "-c", _BOOT], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, close_fds=True)
         self.lock = threading.Lock()
-        self._send(list(sys.path))
+        self._send((list(sys.path), os.getpid()))
 
     def _send(self, obj) -> None:
         pickle.dump(obj, self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
@@ -136,6 +140,17 @@ class Beside:
             except (OSError, pickle.PicklingError, TypeError, AttributeError):
                 self._release(broken=True)     # not sent whole (or at all): here
 
+    @property
+    def remote(self) -> bool:
+        """Whether the call went to the helper (else it runs here at :meth:`result`)."""
+        return self._helper is not None
+
+    def abandon(self) -> None:
+        """Stop the call: the helper is killed (a new one starts on next use)."""
+        if self._helper is not None:
+            self._helper.proc.kill()
+            self._release(broken=True)
+
     def _release(self, broken: bool = False) -> None:
         if self._helper is not None:
             self._helper.lock.release()
@@ -160,9 +175,20 @@ class Beside:
         return self._fn(*self._args)
 
 
-def _serve() -> None:
+def _watch(parent: int) -> None:
+    """End the helper as soon as its caller (process ``parent``) is gone, also in the middle
+    of a call: a killed run leaves nothing running (nor holding its folders' locks)."""
+    while os.getppid() == parent:
+        time.sleep(WATCH_SECONDS)
+    os._exit(0)
+
+
+def _serve(parent: int) -> None:
     """The helper's loop: calls in, results (or the exception) out, until its input ends
-    or its caller is gone."""
+    or its caller is gone. It starts no helper of its own (a call that would use one, e.g.
+    a whole pair of a series, runs all its stages here)."""
+    enable(False)
+    threading.Thread(target=_watch, args=(parent,), daemon=True).start()
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the caller's Ctrl-C is the caller's
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
     sys.stdout = sys.stderr                     # nothing else may write to the pipe

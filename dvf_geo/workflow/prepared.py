@@ -7,7 +7,9 @@ preparation is the same in each of them: :class:`PreparedEpochs` keeps it under 
 of everything it depends on (the points, their grey values, the voxel edge, the grid
 origin, the partition and descriptor settings and dvf-geo's version), so a hit returns
 exactly what preparing again would. A damaged or unreadable entry is prepared again and
-replaced; the folder can be deleted at any time.
+replaced; the folder can be deleted at any time. Pairs that run at the same time (a series'
+two new pairs, Dask workers) and miss the same entry prepare it once: the first holds a lock
+on it, the others wait for its entry.
 """
 
 from __future__ import annotations
@@ -15,7 +17,9 @@ from __future__ import annotations
 import hashlib
 import json
 import zipfile
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -56,17 +60,20 @@ class PreparedEpochs:
         path = self.folder / f"{_digest(xyz, grey, voxel, origin, cfg, descriptor)}.npz"
         self.used.append(path.name)
         epoch = self._load(path, len(xyz), voxel)
-        if epoch is not None:
-            self.hits += 1
-            return epoch
-        self.misses += 1
-        epoch = prepare_epoch(xyz, grey, voxel, origin, cfg, descriptor)
-        try:                         # a store that cannot be written only costs time later
-            self.folder.mkdir(parents=True, exist_ok=True)
-            with atomic_path(path, suffix=".tmp.npz") as tmp:
-                np.savez(tmp, **_arrays(epoch))
-        except OSError:
-            pass
+        if epoch is None:
+            with _exclusive(path):          # another process preparing it: its entry
+                epoch = self._load(path, len(xyz), voxel)
+                if epoch is None:
+                    self.misses += 1
+                    epoch = prepare_epoch(xyz, grey, voxel, origin, cfg, descriptor)
+                    try:             # a store that cannot be written only costs time later
+                        self.folder.mkdir(parents=True, exist_ok=True)
+                        with atomic_path(path, suffix=".tmp.npz") as tmp:
+                            np.savez(tmp, **_arrays(epoch))
+                    except OSError:
+                        pass
+                    return epoch
+        self.hits += 1
         return epoch
 
     @staticmethod
@@ -90,13 +97,43 @@ class PreparedEpochs:
         return {"hits": self.hits, "misses": self.misses, "used": self.used}
 
 
+@contextmanager
+def _exclusive(path: Path) -> Iterator[None]:
+    """Hold an exclusive lock on the entry ``path`` (a lock file beside it, removed when the
+    entry exists: whoever waited on it loads the entry first); without one where the file
+    system (or the platform) has no locks."""
+    try:
+        import fcntl
+
+        path.parent.mkdir(parents=True, exist_ok=True)
+        lock = path.with_name(f".{path.name}.lock")
+        f = open(lock, "ab")
+    except (ImportError, OSError):
+        yield
+        return
+    with f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX)
+        except OSError:
+            pass
+        try:
+            yield
+        finally:
+            if path.is_file():
+                lock.unlink(missing_ok=True)
+
+
 def keep_only(folder: str | Path, names: set[str]) -> int:
-    """Remove the entries of ``folder`` not named in ``names``; how many were removed."""
+    """Remove the entries of ``folder`` not named in ``names`` (and the locks a killed
+    preparation left); how many entries were removed."""
     removed = 0
-    for f in Path(folder).glob("*.npz") if Path(folder).is_dir() else ():
+    folder = Path(folder)
+    for f in folder.glob("*.npz") if folder.is_dir() else ():
         if f.name not in names:
             f.unlink(missing_ok=True)
             removed += 1
+    for f in folder.glob(".*.npz.lock") if folder.is_dir() else ():
+        f.unlink(missing_ok=True)
     return removed
 
 

@@ -33,7 +33,7 @@ from ..atomic import (
 from ..config import RunConfig
 from ..dimensions import COVARIANCE_NAMES, DETERMINED_LIMIT, stored_covariance, trace_below
 from ..engine.beside import Beside, allowed
-from ..errors import InputError
+from ..errors import InputError, ResourceError
 from ..io import read_points
 from ..io.stream import EpochFile
 from ..io.table import iso
@@ -45,7 +45,7 @@ from ..products.series_report import write_series_report
 from ..progress import silent
 from ..resolution import RESOLUTION_SAMPLE, mean_resolution
 from ..timing import Timer
-from .memory import budget_bytes, check_series_memory, parse_size
+from .memory import budget_bytes, check_series_memory, parse_size, tile_bytes
 from .records import versions
 from .prepared import keep_only
 from .run import PRODUCTS as PAIR_PRODUCTS
@@ -111,39 +111,78 @@ def series_frame(reference: np.ndarray, cfg: RunConfig) -> Frame:
                  cfg.sampling.voxel_factor * res)
 
 
+def _pair_state(epochs: tuple[Epoch, ...], a: int, b: int, out: Path, cfg: RunConfig,
+                frame: Frame, log):
+    """The pair's configuration, whether it uses images, its folder, its key, whether it
+    finished and whether it finished with that key."""
+    pcfg, images = _pair_config(epochs[a], epochs[b], cfg, log)
+    folder = out / "pairs" / pair_name(a, b)
+    key = _pair_key(epochs[a], epochs[b], pcfg, frame)
+    try:
+        same = json.loads((folder / "pair.json").read_text())["key"] == key
+    except (OSError, ValueError, KeyError, TypeError):
+        same = False
+    return pcfg, images, folder, key, (folder / "run.json").is_file(), same
+
+
+def _record(a: int, b: int, out: Path, folder: Path, status: str, info: dict) -> dict:
+    return {"pair": [a, b], "name": pair_name(a, b), "folder": str(folder.relative_to(out)),
+            "status": status, "total_s": info["timings_s"]["total"],
+            "mean_resolution_m": info["mean_resolution_m"], "mode": info["mode"]}
+
+
+def reused_pair(epochs: tuple[Epoch, ...], a: int, b: int, out: Path, cfg: RunConfig,
+                frame: Frame) -> dict | None:
+    """The record of the pair (a, b) where it finished with the same inputs,
+    configuration, frame and dvf-geo version (it is read back, not run), else None."""
+    *_, folder, _, done, same = _pair_state(epochs, a, b, out, cfg, frame, _quiet)
+    if not (done and same):
+        return None
+    return _record(a, b, out, folder, "reused", json.loads((folder / "run.json").read_text()))
+
+
 def run_pair(epochs: tuple[Epoch, ...], a: int, b: int, out: Path, cfg: RunConfig,
              frame: Frame, log, progress, **execution) -> dict:
     """Run the pair (a, b) into ``out/pairs/E{a}-E{b}`` on the series' ``frame`` (its
-    epochs prepared once, in ``out/.prepared``), or reuse it where it finished with the
-    same inputs, configuration, frame and dvf-geo version; its record."""
+    epochs prepared once, in ``out/.prepared``), or reuse it (:func:`reused_pair`); its
+    record."""
     ea, eb = epochs[a], epochs[b]
-    pcfg, images = _pair_config(ea, eb, cfg, log)
-    folder = out / "pairs" / pair_name(a, b)
-    key = _pair_key(ea, eb, pcfg, frame)
-    key_file = folder / "pair.json"
-    done = (folder / "run.json").is_file()
-    try:
-        same = json.loads(key_file.read_text())["key"] == key
-    except (OSError, ValueError, KeyError, TypeError):
-        same = False
-    rec = {"pair": [a, b], "name": pair_name(a, b), "folder": str(folder.relative_to(out))}
+    pcfg, images, folder, key, done, same = _pair_state(epochs, a, b, out, cfg, frame, log)
     if done and same:
-        info = json.loads((folder / "run.json").read_text())
-        return rec | {"status": "reused", "total_s": info["timings_s"]["total"],
-                      "mean_resolution_m": info["mean_resolution_m"], "mode": info["mode"]}
+        return _record(a, b, out, folder, "reused",
+                       json.loads((folder / "run.json").read_text()))
     if not done:                 # a kill while products were moved: drop the partial ones
         for p in PAIR_PRODUCTS:
             (folder / p).unlink(missing_ok=True)
     folder.mkdir(parents=True, exist_ok=True)
-    write_json(key_file, {"key": key, "pair": [a, b], "source": str(ea.file),
-                          "target": str(eb.file)})
+    write_json(folder / "pair.json", {"key": key, "pair": [a, b], "source": str(ea.file),
+                                      "target": str(eb.file)})
     img = {} if not images else {"source_images": ea.images, "source_cameras": ea.cameras,
                                  "target_images": eb.images, "target_cameras": eb.cameras}
     info = run(ea.file, eb.file, folder, pcfg, overwrite=done and not same,
                progress=progress, log=log, gpkg=False, frame=frame,
                prepared=out / PREPARED, **img, **execution)
-    return rec | {"status": "computed", "total_s": info["timings_s"]["total"],
-                  "mean_resolution_m": info["mean_resolution_m"], "mode": info["mode"]}
+    return _record(a, b, out, folder, "computed", info)
+
+
+def _pair_beside(epochs: tuple[Epoch, ...], a: int, b: int, out: Path, cfg: RunConfig,
+                 frame: Frame, memory: str) -> tuple[dict, list[str]]:
+    """:func:`run_pair` in the helper process: its record and the lines it logged."""
+    lines: list[str] = []
+    return run_pair(epochs, a, b, out, cfg, frame, lines.append, silent, memory=memory), lines
+
+
+def _quiet(message: str) -> None:
+    """A log that says nothing."""
+
+
+def _two_fit(epochs: tuple[Epoch, ...], two: list[tuple[int, int]], budget: int) -> bool:
+    """Whether two pairs estimated at once (each in one process) fit the budget: each
+    pair's estimate as one tile of its whole epochs (an upper bound on its tiles'; images
+    are not counted: a pair that does not fit its half fails before any work and runs again
+    alone)."""
+    counts = {i: EpochFile.open(epochs[i].file).count for pair in two for i in pair}
+    return sum(tile_bytes(counts[a], counts[b]) for a, b in two) <= budget
 
 
 def _keep_prepared(out: Path, last: dict) -> None:
@@ -162,6 +201,57 @@ def _log_stderr(message: str) -> None:
     print(f"dvfgeo: {message}", file=sys.stderr, flush=True)
 
 
+def _run_pairs_here(order: list[tuple[int, int]], epochs: tuple[Epoch, ...], out: Path,
+                    cfg: RunConfig, frame: Frame, log, progress, workers: int | None,
+                    scheduler: str | None, worker_memory: str, memory: str
+                    ) -> tuple[dict, dict]:
+    """Run the pairs in this process (their tiles here, or on Dask where asked for one
+    pair), two at a time where the engine's helper process is free and both fit the
+    budget: the first here, the second in the helper (each pair then in one process, in
+    half the budget; an epoch that both prepare is prepared by whichever comes first, the
+    other waits for it). Their records and how."""
+    records = {(a, b): r for a, b in order
+               if (r := reused_pair(epochs, a, b, out, cfg, frame)) is not None}
+    todo = [p for p in order if p not in records]
+    budget = budget_bytes(parse_size(memory, "--memory"))
+    local = workers is None and scheduler is None
+    together = 1
+
+    def here(k: int, pair: tuple[int, int], share: str):
+        sub = (lambda s, f: progress(f"pair {pair_name(*pair)}: {s}",
+                                     0.9 * (k + f) / len(todo)))
+        records[pair] = run_pair(epochs, *pair, out, cfg, frame, log, sub, workers=workers,
+                                 scheduler=scheduler, worker_memory=worker_memory,
+                                 memory=share)
+
+    for k in range(0, len(todo), 2):
+        two = todo[k:k + 2]
+        half = str(budget // 2)
+        job = Beside(_pair_beside, epochs, *two[1], out, cfg, frame, half) \
+            if len(two) == 2 and local and _two_fit(epochs, two, budget) else None
+        if job is None or not job.remote:    # no helper (one core, QGIS): one by one
+            for j, pair in enumerate(two):
+                here(k + j, pair, memory)
+            continue
+        together, alone = 2, []
+        try:
+            here(k, two[0], half)
+        except ResourceError:               # not in its half of the budget: alone, after
+            alone.append(two[0])
+        except BaseException:
+            job.abandon()                   # the helper's pair stops with this one
+            raise
+        try:
+            records[two[1]], lines = job.result()
+            for line in lines:
+                log(line)
+        except ResourceError:
+            alone.append(two[1])
+        for pair in alone:
+            here(k, pair, memory)
+    return records, {"executor": "local", "pairs_in_parallel": together}
+
+
 def run_pairs(order: list[tuple[int, int]], epochs: tuple[Epoch, ...], out: Path,
               cfg: RunConfig, frame: Frame, log, progress, workers: int | None,
               scheduler: str | None, worker_memory: str, memory: str) -> tuple[dict, dict]:
@@ -169,15 +259,8 @@ def run_pairs(order: list[tuple[int, int]], epochs: tuple[Epoch, ...], out: Path
     in this process), or as Dask tasks on a local cluster of ``workers`` processes or on
     ``scheduler`` (each pair's tiles then run in its worker). Their records and how."""
     if (workers is None or workers < 2) and scheduler is None or len(order) == 1:
-        records = {}
-        for k, (a, b) in enumerate(order):
-            sub = (lambda s, f, k=k, a=a, b=b: progress(f"pair {pair_name(a, b)}: {s}",
-                                                        0.9 * (k + f) / len(order)))
-            records[(a, b)] = run_pair(epochs, a, b, out, cfg, frame, log, sub,
-                                       workers=workers,
-                                       scheduler=scheduler, worker_memory=worker_memory,
-                                       memory=memory)
-        return records, {"executor": "local", "pairs_in_parallel": 1}
+        return _run_pairs_here(order, epochs, out, cfg, frame, log, progress, workers,
+                               scheduler, worker_memory, memory)
     from dask.distributed import as_completed
 
     from .cluster import connect

@@ -81,6 +81,66 @@ def test_abandoned_call_does_not_block_the_next():
     assert away and np.array_equal(y, np.full(2, 2.0))
 
 
+def _nested(parent: int) -> tuple[bool, bool]:
+    """Where a call runs, and whether a Beside inside it went to a helper of its own."""
+    inner = beside.Beside(_where, os.getpid(), np.ones(1))
+    return os.getpid() != parent, inner.remote
+
+
+def _sleep(seconds: float) -> None:
+    import time
+
+    time.sleep(seconds)
+
+
+@needs_two
+def test_the_helper_starts_no_helper_and_an_abandoned_call_stops():
+    import time
+
+    beside.enable(True)
+    assert beside.Beside(_nested, os.getpid()).result() == (True, False)
+    busy = beside.Beside(_sleep, 60.0)
+    assert busy.remote and not beside.Beside(_where, os.getpid(), np.ones(1)).remote
+    pid = beside.helper_pid()
+    t0 = time.perf_counter()
+    busy.abandon()                             # killed now, not after its minute
+    assert time.perf_counter() - t0 < 5 and beside.helper_pid() is None
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)
+    assert beside.Beside(_where, os.getpid(), np.ones(1)).result()[0]
+
+
+def _running(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, exited but not reaped, does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@needs_two
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="reads /proc")
+def test_a_helper_whose_caller_is_killed_mid_call_ends():
+    import subprocess
+    import sys
+    import time
+
+    code = ("import time; from dvf_geo.engine import beside; "
+            "b = beside.Beside(time.sleep, 120.0); print(beside.helper_pid(), flush=True); "
+            "time.sleep(120.0)")
+    caller = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                              env=os.environ | {"PYTHONPATH": os.pathsep.join(sys.path)})
+    pid = int(caller.stdout.readline())
+    assert _running(pid)
+    caller.kill()
+    caller.wait()
+    deadline = time.monotonic() + 10
+    while _running(pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _running(pid)
+
+
 def test_arguments_that_do_not_pickle_are_computed_here():
     import threading
 

@@ -60,6 +60,41 @@ def test_a_prepared_epoch_is_what_preparing_again_gives(tmp_path):
     assert [f.name for f in (tmp_path / "prepared").glob("*.npz")] == [store.used[0]]
 
 
+def test_an_epoch_missed_by_two_at_once_is_prepared_once(tmp_path, monkeypatch):
+    """Two pairs that miss the same entry at the same time: the first prepares it, the
+    other waits for its entry (a lock beside it, gone once the entry is there)."""
+    import threading
+    import time
+
+    from dvf_geo.workflow import prepared
+
+    calls = []
+
+    def slow(*args):
+        calls.append(threading.get_ident())
+        time.sleep(0.3)                       # long enough for the other to arrive
+        return prepare_epoch(*args)
+
+    monkeypatch.setattr(prepared, "prepare_epoch", slow)
+    cfg, xyz = RunConfig(), _surface(2)
+    args = (xyz, None, 0.15, np.zeros(3), cfg, make_descriptor(cfg.descriptor))
+    stores = [PreparedEpochs(tmp_path / "prepared") for _ in range(2)]
+    results = [None, None]
+
+    def one(k):
+        results[k] = stores[k](*args)
+
+    threads = [threading.Thread(target=one, args=(k,)) for k in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(calls) == 1
+    assert sorted((s.hits, s.misses) for s in stores) == [(0, 1), (1, 0)]
+    _same(results[0], results[1])
+    assert [f.name for f in (tmp_path / "prepared").iterdir()] == [stores[0].used[0]]
+
+
 def test_a_store_that_cannot_be_written_only_prepares(tmp_path):
     cfg, xyz = RunConfig(), _surface(1)
     (tmp_path / "file").write_text("not a folder")

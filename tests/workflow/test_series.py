@@ -177,6 +177,29 @@ def test_pairs_on_dask_give_the_same_field(done, scene, tmp_path):
                           equal_nan=True)
 
 
+def test_two_pairs_at_once_give_what_one_after_another_gives(done, scene, tmp_path):
+    """An appended epoch's two pairs run at once (the second in the helper process, each
+    in one process) where a helper can run; one after another without it: the same
+    pairs, the same series."""
+    out, info = done
+    assert info["execution"]["pairs_in_parallel"] == (2 if beside.helper() else 1)
+    copy = tmp_path / "s"
+    shutil.copytree(out, copy)
+    for name in ("E0-E3", "E2-E3"):
+        shutil.rmtree(copy / "pairs" / name)
+    with beside.allowed(False):
+        again = series(read_manifest(scene / "epochs.csv"), copy, overwrite=True,
+                       log=lambda m: None)
+    assert again["pairs_computed"] == 2 and again["execution"]["pairs_in_parallel"] == 1
+    for name in ("pairs/E0-E3/displacements.laz", "pairs/E2-E3/displacements.laz",
+                 "series.laz"):
+        a, b = read_points(out / name), read_points(copy / name)
+        assert set(a.dims) == set(b.dims)
+        for k in a.dims:
+            np.testing.assert_array_equal(a.dims[k], b.dims[k], err_msg=f"{name} {k}")
+    assert not list((copy / PREPARED).glob(".*lock"))
+
+
 def test_the_report_drawn_beside_is_the_one_drawn_here(done, scene, tmp_path):
     """The helper process draws the report while the LAZ is written; without it (an
     embedding application, or disabled) this process draws the same page."""
