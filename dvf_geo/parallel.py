@@ -11,9 +11,12 @@ from __future__ import annotations
 import os
 import sys
 from concurrent.futures import ThreadPoolExecutor
-from typing import Callable
+from typing import Callable, TypeVar
 
 import numpy as np
+
+A = TypeVar("A")
+B = TypeVar("B")
 
 #: Below this many rows one thread does it (the split costs more than it saves).
 MIN_ROWS = 40_000
@@ -39,12 +42,29 @@ def in_dask_worker() -> bool:
     return True
 
 
+def two_free() -> bool:
+    """Whether two cores are free for this process's own threads."""
+    return cores() >= 2 and not in_dask_worker()
+
+
+def at_once(first: Callable[[], A], second: Callable[[], B]) -> tuple[A, B]:
+    """``first()`` and ``second()``, two independent calls (neither reads what the other
+    writes), the first on a second thread where two cores are free: the same results as
+    one after the other."""
+    if not two_free():
+        return first(), second()
+    with ThreadPoolExecutor(1) as pool:
+        pending = pool.submit(first)
+        b = second()
+        return pending.result(), b
+
+
 def by_rows(fn: Callable, *arrays: np.ndarray):
     """``fn(*arrays)`` for a ``fn`` whose every output row depends only on the same row of
     its inputs (an array or a tuple of arrays out): the first half of the rows on a second
     thread where two cores are free, so the result is the same as in one call."""
     n = len(arrays[0])
-    if n < MIN_ROWS or cores() < 2 or in_dask_worker():
+    if n < MIN_ROWS or not two_free():
         return fn(*arrays)
     cut = n // 2
     with ThreadPoolExecutor(1) as pool:

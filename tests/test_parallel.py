@@ -29,6 +29,28 @@ def test_rows_split_over_threads_give_one_calls_result(monkeypatch):
     assert calls == [len(a)]
 
 
+def test_two_calls_at_once_run_beside_each_other_where_two_cores_are_free(monkeypatch):
+    import threading
+
+    where = []
+
+    def first():
+        where.append(("first", threading.current_thread() is threading.main_thread()))
+        return 1
+
+    def second():
+        where.append(("second", threading.current_thread() is threading.main_thread()))
+        return "b"
+
+    monkeypatch.setattr(parallel, "cores", lambda: 2)
+    assert parallel.at_once(first, second) == (1, "b")
+    assert sorted(where) == [("first", False), ("second", True)]
+    monkeypatch.setattr(parallel, "cores", lambda: 1)                 # one core: in turn
+    where.clear()
+    assert parallel.at_once(first, second) == (1, "b")
+    assert where == [("first", True), ("second", True)]
+
+
 def test_planes_and_cylinders_split_over_threads_are_unchanged(monkeypatch):
     """The engine's row-wise users (the local planes, the cylinders' sides) give on two
     threads what they give on one."""

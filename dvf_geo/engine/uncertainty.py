@@ -25,6 +25,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..dimensions import CHI2_6_95, CHI2_95, DETERMINED_LIMIT, FREE_VARIANCE, within_95
+from ..parallel import at_once
 from .fine import LOCAL_MIN_SCATTER
 from .groups import expand_groups, group_outer_sums, group_sums, window_inflation
 from .sampling import local_reach
@@ -119,12 +120,16 @@ class MotionCovariance:
         cost = _truncated_cost(y, tau[vox], tree, tgt, tgt_normals, (d, j))
         cost0 = np.bincount(g, cost, minlength=n)
         self.loose = np.zeros((len(xyz), 3, 3))
-        self._profile(y, g, tau[vox], tree, tgt, tgt_normals, cost0, var * self.inflation)
-        self._local(y, vox, g, window, tau[vox], tree, tgt, tgt_normals, cost,
-                    var * self.inflation)
-        self.alt_R, self.alt_t = self._plausible(
-            xyz, vox, g, neighbours, R, t, tree, tgt, tgt_normals, tau, cost0,
-            var * self.inflation)
+        scaled = var * self.inflation
+
+        def loosest() -> None:                   # theta, then loose from it
+            self._profile(y, g, tau[vox], tree, tgt, tgt_normals, cost0, scaled)
+            self._local(y, vox, g, window, tau[vox], tree, tgt, tgt_normals, cost, scaled)
+
+        # the alternatives read neither: on a second thread beside them
+        (self.alt_R, self.alt_t), _ = at_once(
+            lambda: self._plausible(xyz, vox, g, neighbours, R, t, tree, tgt, tgt_normals,
+                                    tau, cost0, scaled), loosest)
 
     def _window(self, vox: np.ndarray, neighbours: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:
