@@ -17,6 +17,7 @@ in the middle of a call, and starts no helper of its own.
 
 from __future__ import annotations
 
+import atexit
 import os
 import pickle
 import re
@@ -123,6 +124,9 @@ def _discard() -> None:
     if _HELPER is not None:
         _HELPER.close()
     _HELPER = None
+
+
+atexit.register(_discard)               # the helper ends with this process, pipes closed
 
 
 class Beside:

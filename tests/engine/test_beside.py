@@ -141,6 +141,20 @@ def test_a_helper_whose_caller_is_killed_mid_call_ends():
     assert not _running(pid)
 
 
+@needs_two
+def test_a_process_that_used_the_helper_exits_without_leaving_it():
+    import subprocess
+    import sys
+
+    code = ("import os; from dvf_geo.engine import beside; "
+            "print(beside.Beside(os.getpid).result() != os.getpid())")
+    done = subprocess.run([sys.executable, "-W", "default", "-c", code], capture_output=True,
+                          text=True, env=os.environ | {"PYTHONPATH": os.pathsep.join(sys.path)},
+                          timeout=60)
+    assert done.returncode == 0 and done.stdout.strip() == "True"
+    assert "ResourceWarning" not in done.stderr
+
+
 def test_arguments_that_do_not_pickle_are_computed_here():
     import threading
 
