@@ -422,8 +422,8 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
         raise InputError("a series' stations CSV needs a datetime column (one row per "
                          "station and epoch)", stations)
     reference = EpochFile.open(epochs[0].file)
-    need = check_series_memory(reference.count, len(series_pairs(n + 1)),
-                               parse_size(memory, "--memory"))
+    budget = budget_bytes(parse_size(memory, "--memory"))
+    need = check_series_memory(reference.count, len(series_pairs(n + 1)), budget)
     finished = Path(out, "series.json").is_file()
     prepare_out_dir(out, PRODUCTS if finished else (), overwrite, create=False)
     timer = Timer()
@@ -484,7 +484,7 @@ def series(spec: Series, out, cfg: RunConfig | None = None, overwrite: bool = Fa
             # the helper holds a copy of what the report reads (a fifth of the field, a
             # fraction of the series' estimate): only where the budget has room for it,
             # else the report is drawn here
-            with allowed(2 * need <= budget_bytes(parse_size(memory, "--memory"))):
+            with allowed(2 * need <= budget):
                 report = Beside(write_series_report, stage / "report.html",
                                 field.for_report(), info)
             with timer.stage("write"):

@@ -274,7 +274,7 @@ def _solve(normal: np.ndarray, rhs: np.ndarray, with_cov: bool = True,
     eigenbases."""
     N, U = rhs.shape
     full = _definite(normal, 1.0 / DETERMINED_LIMIT)
-    sol, cov = np.empty((N, U)), np.empty((N, U, U))
+    sol, cov = np.empty((N, U)), np.empty((N, U, U)) if with_cov else None
     rank, logdet = np.full(N, U), np.full(N, np.nan)
     if full.any():
         if with_cov:
@@ -292,10 +292,11 @@ def _solve(normal: np.ndarray, rhs: np.ndarray, with_cov: bool = True,
         inv = np.where(det, 1.0 / np.where(det, mu, 1.0), 0.0)
         Wt = W.transpose(0, 2, 1)
         sol[rest] = (W @ (inv[..., None] * (Wt @ rhs[rest, :, None])))[..., 0]
-        cov[rest] = (W * np.where(det, inv, FREE_VARIANCE)[:, None, :]) @ Wt
+        if with_cov:
+            cov[rest] = (W * np.where(det, inv, FREE_VARIANCE)[:, None, :]) @ Wt
         rank[rest] = det.sum(1)
         logdet[rest] = np.where(det, np.log(np.where(det, mu, 1.0)), 0.0).sum(1)
-    return sol, cov if with_cov else None, rank, logdet
+    return sol, cov, rank, logdet
 
 
 def _normal_equations(w: _Gram, share: float, with_logdet: bool = False):
