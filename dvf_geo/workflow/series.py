@@ -162,6 +162,9 @@ def run_pair(epochs: tuple[Epoch, ...], a: int, b: int, out: Path, cfg: RunConfi
     info = run(ea.file, eb.file, folder, pcfg, overwrite=done and not same,
                progress=progress, log=log, gpkg=False, frame=frame,
                prepared=out / PREPARED, **img, **execution)
+    # what the series reads of the pair, cached now: where two pairs run at once, this
+    # one's process would otherwise wait for the other's
+    _pair_points(folder)
     return _record(a, b, out, folder, "computed", info)
 
 
