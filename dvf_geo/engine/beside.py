@@ -118,6 +118,12 @@ def helper_pid() -> int | None:
     return _HELPER.proc.pid if _HELPER is not None and _HELPER.proc.poll() is None else None
 
 
+def release() -> None:
+    """End the helper now, its memory given back (the next call starts a new one): after a
+    call that left it large, e.g. a whole pair of a series."""
+    _discard()
+
+
 def _discard() -> None:
     """Forget the helper (broken or no longer wanted); the next tile starts a new one."""
     global _HELPER

@@ -32,7 +32,7 @@ from ..atomic import (
 )
 from ..config import RunConfig
 from ..dimensions import COVARIANCE_NAMES, DETERMINED_LIMIT, stored_covariance, trace_below
-from ..engine.beside import Beside, allowed
+from ..engine.beside import Beside, allowed, release
 from ..errors import InputError, ResourceError
 from ..io import read_points
 from ..io.stream import EpochFile
@@ -250,6 +250,8 @@ def _run_pairs_here(order: list[tuple[int, int]], epochs: tuple[Epoch, ...], out
                 log(line)
         except ResourceError:
             alone.append(two[1])
+        finally:
+            release()                       # a pair's leftovers out of the helper's memory
         for pair in alone:
             here(k, pair, memory)
     return records, {"executor": "local", "pairs_in_parallel": together}

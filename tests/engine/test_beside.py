@@ -155,6 +155,17 @@ def test_a_process_that_used_the_helper_exits_without_leaving_it():
     assert "ResourceWarning" not in done.stderr
 
 
+@needs_two
+def test_a_released_helper_ends_and_the_next_call_starts_a_new_one():
+    beside.enable(True)
+    assert beside.Beside(_where, os.getpid(), np.ones(1)).result()[0]
+    first = beside.helper_pid()
+    beside.release()
+    assert beside.helper_pid() is None and not _running(first)
+    assert beside.Beside(_where, os.getpid(), np.ones(1)).result()[0]
+    assert beside.helper_pid() not in (None, first)
+
+
 def test_arguments_that_do_not_pickle_are_computed_here():
     import threading
 
