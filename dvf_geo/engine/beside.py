@@ -29,8 +29,7 @@ import time
 from contextlib import contextmanager
 from typing import Callable
 
-from ..parallel import cores as _cores
-from ..parallel import in_dask_worker as _in_dask_worker
+from ..parallel import two_free as _two_free
 
 _BOOT = ("import pickle, sys; sys.path[:], parent = pickle.load(sys.stdin.buffer); "
          "from dvf_geo.engine.beside import _serve; _serve(parent)")
@@ -100,7 +99,7 @@ def helper() -> _Helper | None:
     """The helper process (started on first use, kept for the run), or None where it does
     not pay or is not allowed."""
     global _HELPER
-    if not _ENABLED or _cores() < 2 or _in_dask_worker() or not _PYTHON.fullmatch(
+    if not _ENABLED or not _two_free() or not _PYTHON.fullmatch(
             os.path.basename(sys.executable or "")):     # embedded (QGIS) or frozen
         return None
     if _HELPER is not None and _HELPER.proc.poll() is not None:

@@ -10,7 +10,7 @@ import pytest
 from dvf_geo.engine import beside
 from dvf_geo.errors import InputError
 
-needs_two = pytest.mark.skipif(beside._cores() < 2, reason="the helper needs two cores")
+needs_two = pytest.mark.skipif(not beside._two_free(), reason="the helper needs two cores")
 
 
 def _where(parent: int, x: np.ndarray) -> tuple[bool, np.ndarray]:
