@@ -132,12 +132,16 @@ def _record(a: int, b: int, out: Path, folder: Path, status: str, info: dict) ->
 
 
 def reused_pair(epochs: tuple[Epoch, ...], a: int, b: int, out: Path, cfg: RunConfig,
-                frame: Frame) -> dict | None:
+                frame: Frame, log) -> dict | None:
     """The record of the pair (a, b) where it finished with the same inputs,
-    configuration, frame and dvf-geo version (it is read back, not run), else None."""
-    *_, folder, _, done, same = _pair_state(epochs, a, b, out, cfg, frame, _quiet)
+    configuration, frame and dvf-geo version (it is read back, not run; what its
+    configuration says goes to ``log``), else None (and nothing logged)."""
+    said: list[str] = []
+    *_, folder, _, done, same = _pair_state(epochs, a, b, out, cfg, frame, said.append)
     if not (done and same):
         return None
+    for line in said:
+        log(line)
     return _record(a, b, out, folder, "reused", json.loads((folder / "run.json").read_text()))
 
 
@@ -175,10 +179,6 @@ def _pair_beside(epochs: tuple[Epoch, ...], a: int, b: int, out: Path, cfg: RunC
     return run_pair(epochs, a, b, out, cfg, frame, lines.append, silent, memory=memory), lines
 
 
-def _quiet(message: str) -> None:
-    """A log that says nothing."""
-
-
 def _two_fit(epochs: tuple[Epoch, ...], two: list[tuple[int, int]], budget: int) -> bool:
     """Whether two pairs estimated at once (each in one process) fit the budget: each
     pair's estimate as one tile of its whole epochs (an upper bound on its tiles'; images
@@ -214,7 +214,7 @@ def _run_pairs_here(order: list[tuple[int, int]], epochs: tuple[Epoch, ...], out
     half the budget; an epoch that both prepare is prepared by whichever comes first, the
     other waits for it). Their records and how."""
     records = {(a, b): r for a, b in order
-               if (r := reused_pair(epochs, a, b, out, cfg, frame)) is not None}
+               if (r := reused_pair(epochs, a, b, out, cfg, frame, log)) is not None}
     todo = [p for p in order if p not in records]
     budget = budget_bytes(parse_size(memory, "--memory"))
     local = workers is None and scheduler is None

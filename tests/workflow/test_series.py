@@ -302,3 +302,29 @@ def test_an_epoch_without_images_runs_its_pairs_in_3d(tmp_path):
     assert cfg.mode == "3d" and not images and "b.laz" in logged[0]
     cfg, images = _pair_config(with_images, with_images, RunConfig(), logged.append)
     assert images and cfg.mode is None and len(logged) == 1
+
+
+def test_a_reused_pair_still_says_that_it_runs_in_3d(tmp_path):
+    """A finished pair that is read back logs what its configuration says (an epoch
+    without images), as a computed one does; one not finished logs nothing."""
+    from dvf_geo.config import RunConfig
+    from dvf_geo.workflow.series import _pair_config, _pair_key, reused_pair
+    from dvf_geo.workflow.series_inputs import Epoch
+
+    for name in ("a.laz", "b.laz"):
+        (tmp_path / name).write_bytes(b"points")
+    epochs = (Epoch(tmp_path / "a.laz", None, tmp_path, tmp_path), Epoch(tmp_path / "b.laz", None))
+    cfg, frame = RunConfig(mode="fusion"), Frame((0.0, 0.0, 0.0), 0.1)
+    out = tmp_path / "s"
+    folder = out / "pairs" / "E0-E1"
+    folder.mkdir(parents=True)
+    key = _pair_key(*epochs, _pair_config(*epochs, cfg, lambda m: None)[0], frame)
+    (folder / "pair.json").write_text(json.dumps({"key": key}))
+    logged = []
+    assert reused_pair(epochs, 0, 1, out, cfg, frame, logged.append) is None
+    assert logged == []                                     # not finished: run_pair says it
+    (folder / "run.json").write_text(json.dumps(
+        {"timings_s": {"total": 1.0}, "mean_resolution_m": 0.05, "mode": "3d"}))
+    rec = reused_pair(epochs, 0, 1, out, cfg, frame, logged.append)
+    assert rec["status"] == "reused" and rec["mode"] == "3d"
+    assert len(logged) == 1 and "b.laz" in logged[0] and "3d" in logged[0]
