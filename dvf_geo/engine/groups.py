@@ -82,15 +82,22 @@ def heavy_labels(key: np.ndarray, weights: np.ndarray, min_weight: float) -> np.
     return new[inv]
 
 
-def window_inflation(group: np.ndarray, r: np.ndarray, r_near: np.ndarray, same: np.ndarray,
+def window_sums(r: np.ndarray, r_near: np.ndarray, same: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Per element, the sum of its residual ``r`` (Q,) times those of its neighbours
+    ``r_near`` (Q, k) that ``same`` marks, and their number (row by row: for
+    :func:`window_inflation`)."""
+    return np.where(same, r[:, None] * r_near, 0.0).sum(1), same.sum(1)
+
+
+def window_inflation(group: np.ndarray, sums: np.ndarray, counts: np.ndarray, k: int,
                      var: np.ndarray, n: int) -> np.ndarray:
     """Per group id in [0, n), 1 + k x the mean correlation (clipped to [0, 1]) of an
-    element's residual ``r`` (Q,) with those of its k neighbours ``r_near`` (Q, k) that
-    ``same`` marks (of its group, both residuals measured), ``var`` (n,) each group's
-    residual variance: the factor by which residuals correlated over such a window widen a
+    element's residual with those of its k neighbours that are of its group and measured
+    (``sums``, ``counts``: :func:`window_sums`), ``var`` (n,) each group's residual
+    variance: the factor by which residuals correlated over such a window widen a
     least-squares fit's variance (its effective number of points is N over it)."""
-    prod = np.where(same, r[:, None] * r_near, 0.0)
-    pairs = np.bincount(group, same.sum(1), minlength=n)
+    pairs = np.bincount(group, counts, minlength=n)
     with np.errstate(invalid="ignore", divide="ignore"):
-        rho = np.bincount(group, prod.sum(1), minlength=n) / (pairs * var)
-    return 1.0 + same.shape[1] * np.clip(np.nan_to_num(rho), 0.0, 1.0)
+        rho = np.bincount(group, sums, minlength=n) / (pairs * var)
+    return 1.0 + k * np.clip(np.nan_to_num(rho), 0.0, 1.0)

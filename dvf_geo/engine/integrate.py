@@ -13,7 +13,7 @@ from scipy.spatial import cKDTree
 
 from ..dimensions import CHI2_6_95
 from .fine import apply
-from .groups import argmin_by, rank_in_group, window_inflation
+from .groups import argmin_by, rank_in_group, window_inflation, window_sums
 from .sampling import local_reach
 
 #: Rounds of :func:`select_locally`: each reaches one neighbourhood further (a round after
@@ -105,8 +105,9 @@ def prefer_coarser(chosen: np.ndarray, per_level: list[dict], levels: tuple[int,
             nb = row[np.where((near >= 0) & (near < len(xyz)), near, len(xyz))]
             row[v] = -1
             at = np.maximum(nb, 0)
-            inflation = window_inflation(g, r_f, r_f[at], (nb >= 0) & ok_f[:, None] & ok_f[at]
-                                         & (g[at] == g[:, None]), var, n)
+            inflation = window_inflation(
+                g, *window_sums(r_f, r_f[at], (nb >= 0) & ok_f[:, None] & ok_f[at]
+                                & (g[at] == g[:, None])), nb.shape[1], var, n)
             with np.errstate(invalid="ignore"):
                 same = excess <= CHI2_6_95 * var * inflation
             take = v[same[g]]

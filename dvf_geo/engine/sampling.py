@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
+from ..parallel import by_rows
 from ..resolution import voxel_keys
 
 
@@ -67,7 +69,17 @@ def local_reach(xyz: np.ndarray, neighbours: np.ndarray, distance: float) -> np.
     if neighbours.shape[1] == 0 or len(xyz) == 0:
         return np.full(len(xyz), distance)
     k = min(3, neighbours.shape[1])
-    nb = np.clip(neighbours[:, :k], 0, len(xyz) - 1)
-    spacing = np.median(np.linalg.norm(xyz[nb] - xyz[:, None, :], axis=2), axis=1)
+    spacing = by_rows(partial(_spacing, xyz), neighbours[:, :k], xyz)
     typical = max(float(np.median(spacing)), 1e-12)
     return distance * np.maximum(spacing / typical, 1.0)
+
+
+def _spacing(xyz: np.ndarray, neighbours: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """The median distance of each of ``points`` to its (up to 3) ``neighbours`` in
+    ``xyz`` (row by row)."""
+    nb = np.clip(neighbours, 0, len(xyz) - 1)
+    d = np.linalg.norm(xyz[nb] - points[:, None, :], axis=2)
+    if d.shape[1] != 3:
+        return np.median(d, axis=1)
+    a, b, c = d.T                               # the median of three, without sorting
+    return np.maximum(np.minimum(a, b), np.minimum(np.maximum(a, b), c))

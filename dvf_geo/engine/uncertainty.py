@@ -21,13 +21,16 @@ The M3C2-like normal distance where a vector does not fix its normal component i
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ..dimensions import CHI2_6_95, CHI2_95, DETERMINED_LIMIT, FREE_VARIANCE, within_95
-from ..parallel import at_once
+from ..parallel import at_once, by_rows
 from .fine import LOCAL_MIN_SCATTER
-from .groups import expand_groups, group_outer_sums, group_sums, window_inflation
+from .groups import (expand_groups, group_outer_sums, group_sums, window_inflation,
+                     window_sums)
 from .sampling import local_reach
 
 #: Relative size of an information eigenvalue below which its direction counts as free.
@@ -44,6 +47,14 @@ RESIDUAL_FLOOR, RELATIVE_ERROR = 1.5, 0.02
 ALTERNATIVES = 4
 #: Doublings of the shift that tests how far a motion slides along its loosest directions.
 PROFILE_ROUNDS = 6
+
+
+class Planes(NamedTuple):
+    """The target voxels' tangent planes: their KD-tree, unit normals n and offsets n·q."""
+
+    tree: cKDTree
+    normals: np.ndarray
+    offset: np.ndarray
 
 
 def _cross_matrix(a: np.ndarray) -> np.ndarray:
@@ -117,43 +128,51 @@ class MotionCovariance:
         if self._held is not None:
             H = H + self._anchor_information()
         self.theta = self._invert(H, np.ones(n))
-        cost = _truncated_cost(y, tau[vox], tree, tgt, tgt_normals, (d, j))
+        planes = Planes(tree, tgt_normals, np.einsum("ij,ij->i", tgt, tgt_normals))
+        cost = _truncated_cost(y, tau[vox], planes, (d, j))
         cost0 = np.bincount(g, cost, minlength=n)
         self.loose = np.zeros((len(xyz), 3, 3))
         scaled = var * self.inflation
 
         def loosest() -> None:                   # theta, then loose from it
-            self._profile(y, g, tau[vox], tree, tgt, tgt_normals, cost0, scaled)
-            self._local(y, vox, g, window, tau[vox], tree, tgt, tgt_normals, cost, scaled)
+            self._profile(y, g, tau[vox], planes, cost0, scaled)
+            self._local(y, vox, g, window, tau[vox], planes, cost, scaled)
 
         # the alternatives read neither: on a second thread beside them
         (self.alt_R, self.alt_t), _ = at_once(
-            lambda: self._plausible(xyz, vox, g, neighbours, R, t, tree, tgt, tgt_normals,
-                                    tau, cost0, scaled), loosest)
+            lambda: self._plausible(xyz, vox, g, neighbours, R, t, planes, tau, cost0,
+                                    scaled), loosest)
 
-    def _window(self, vox: np.ndarray, neighbours: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray]:
-        """Each motion voxel's neighbours (V where none) and which of them hold the same
-        motion: the window of :meth:`_correlation` and :meth:`_local`."""
-        V = len(self.group)
-        nb = np.where((neighbours[vox] >= 0) & (neighbours[vox] < V), neighbours[vox], V)
-        return nb, np.r_[self.group, -1][nb] == self.group[vox][:, None]
+    def _window(self, vox: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
+        """Each motion voxel's neighbours that hold the same motion (V elsewhere and where
+        there is none): the window of :meth:`_correlation` and :meth:`_local`."""
+        V, group = len(self.group), np.r_[self.group, -1]
+
+        def rows(vox):
+            nb = neighbours[vox]
+            nb = np.where((nb >= 0) & (nb < V), nb, V)
+            return np.where(group[nb] == group[vox][:, None], nb, V)
+
+        return by_rows(rows, vox)
 
     def _correlation(self, vox: np.ndarray, r: np.ndarray, ok: np.ndarray,
-                     window: tuple[np.ndarray, np.ndarray], var: np.ndarray) -> np.ndarray:
+                     window: np.ndarray, var: np.ndarray) -> np.ndarray:
         """Per motion, 1 + the summed correlation of a residual with its neighbours'.
 
         The variance of a least-squares fit to residuals correlated over a window grows
         by about that factor over the fit to independent ones (effective number of
         points: N over the factor)."""
         n, V = len(self.ids), len(self.group)
-        nb, same = window
-        if nb.shape[1] == 0 or len(vox) == 0:
+        if window.shape[1] == 0 or len(vox) == 0:
             return np.ones(n)
-        r_all, ok_all = np.zeros(V + 1), np.zeros(V + 1, bool)
+        r_all, ok_all = np.zeros(V + 1), np.zeros(V + 1, bool)     # none at V
         r_all[vox], ok_all[vox] = r, ok
-        return window_inflation(self.group[vox], r, r_all[nb], ok[:, None] & ok_all[nb] & same,
-                                var, n)
+
+        def rows(r, ok, window):
+            return window_sums(r, r_all[window], ok[:, None] & ok_all[window])
+
+        return window_inflation(self.group[vox], *by_rows(rows, r, ok, window),
+                                window.shape[1], var, n)
 
     def _held_anchors(self, anchors, R: np.ndarray, t: np.ndarray):
         """The anchors (lifted image matches ``p`` → ``q`` of the motions ``motion``, and
@@ -211,9 +230,8 @@ class MotionCovariance:
             - np.sum(np.einsum("nij,nj->ni", w, y_own - q[ai]) ** 2, axis=1)
         return np.bincount(rep, d, minlength=len(owner))
 
-    def _profile(self, y: np.ndarray, g: np.ndarray, tau: np.ndarray, tree: cKDTree,
-                 tgt: np.ndarray, tgt_normals: np.ndarray, cost0: np.ndarray,
-                 var: np.ndarray) -> None:
+    def _profile(self, y: np.ndarray, g: np.ndarray, tau: np.ndarray, planes: Planes,
+                 cost0: np.ndarray, var: np.ndarray) -> None:
         """Widen each motion's translation variance along its two loosest directions to
         what the data actually exclude (in place, ``theta``).
 
@@ -242,8 +260,8 @@ class MotionCovariance:
                 off = np.r_[shift[live], -shift[live]][:, None] * u[owner]
                 rep, pos = expand_groups(start, owner)
                 vx = order[pos]
-                c = np.bincount(rep, _truncated_cost(y[vx] + off[rep], tau[vx], tree, tgt,
-                                                     tgt_normals), minlength=len(owner))
+                c = np.bincount(rep, _truncated_cost(y[vx] + off[rep], tau[vx], planes),
+                                minlength=len(owner))
                 f = self.first[owner]
                 excess = (c - cost0[owner]) / var[owner] \
                     + self._anchor_excess(owner, self._R[f], self._t[f] + off)
@@ -255,9 +273,8 @@ class MotionCovariance:
             self.theta[:, 3:, 3:] += grow[:, None, None] * np.einsum("ni,nj->nij", u, u)
 
     def _local(self, y: np.ndarray, vox: np.ndarray, g: np.ndarray,
-               window: tuple[np.ndarray, np.ndarray], tau: np.ndarray, tree: cKDTree,
-               tgt: np.ndarray, tgt_normals: np.ndarray, cost: np.ndarray,
-               var: np.ndarray) -> None:
+               window: np.ndarray, tau: np.ndarray, planes: Planes,
+               cost: np.ndarray, var: np.ndarray) -> None:
         """Mark the loose directions that a voxel's own neighbourhood does not verify
         (``loose``: per voxel, the projector onto them).
 
@@ -267,8 +284,7 @@ class MotionCovariance:
         fitting within the 95 % profile bound (as in :meth:`_profile`) leave that
         direction free there. Motions held by image anchors are verified by the images."""
         V = len(self.group)
-        nb, same = window
-        if nb.shape[1] == 0 or len(vox) == 0:
+        if window.shape[1] == 0 or len(vox) == 0:
             return
         lam, U = np.linalg.eigh(self.theta[:, 3:, 3:])
         held = np.zeros(len(self.ids), bool)
@@ -278,16 +294,16 @@ class MotionCovariance:
             u = U[g, :, k]
             free = np.zeros(len(vox), bool)
             for sign in (1.0, -1.0):
-                c = _truncated_cost(y + sign * tau[:, None] * u, tau, tree, tgt, tgt_normals)
-                d_all = np.zeros(V + 1)
+                c = _truncated_cost(y + sign * tau[:, None] * u, tau, planes)
+                d_all = np.zeros(V + 1)                  # none at V
                 d_all[vox] = c - cost
-                excess = (c - cost + np.sum(np.where(same, d_all[nb], 0.0), axis=1)) / var[g]
+                excess = (c - cost + np.sum(d_all[window], axis=1)) / var[g]
                 free |= excess <= CHI2_95[1]
             free &= (lam[g, k] < DETERMINED_LIMIT) & ~held[g]
             self.loose[vox[free]] += np.einsum("ni,nj->nij", u[free], u[free])
 
-    def _plausible(self, xyz, vox, g, neighbours, R, t, tree, tgt, tgt_normals,
-                   tau: float, cost0: np.ndarray, var: np.ndarray):
+    def _plausible(self, xyz, vox, g, neighbours, R, t, planes: Planes, tau: np.ndarray,
+                   cost0: np.ndarray, var: np.ndarray):
         """Per motion, the other motions that fit its voxels about as well (see
         :data:`ALTERNATIVES`): (n, K, 3, 3) rotations and (n, K, 3) translations, NaN where
         none. An alternative is plausible where its truncated squared residuals exceed the
@@ -315,8 +331,11 @@ class MotionCovariance:
         start = np.r_[0, np.cumsum(np.bincount(g, minlength=n))]
         rep, pos = expand_groups(start, owner)
         vx = vox[np.argsort(g, kind="stable")[pos]]
-        y = np.einsum("nij,nj->ni", cand_R[other][rep], xyz[vx]) + cand_t[other][rep]
-        cost = np.bincount(rep, _truncated_cost(y, tau[vx], tree, tgt, tgt_normals),
+        y = xyz[vx]                               # candidate 0, no motion, leaves them
+        moved = np.flatnonzero(other[rep] > 0)
+        y[moved] = np.einsum("nij,nj->ni", cand_R[other[rep[moved]]], y[moved]) \
+            + cand_t[other[rep[moved]]]
+        cost = np.bincount(rep, _truncated_cost(y, tau[vx], planes),
                            minlength=len(owner))
         excess = (cost - cost0[owner]) / var[owner] \
             + self._anchor_excess(owner, cand_R[other], cand_t[other])
@@ -355,7 +374,7 @@ class MotionCovariance:
         a = np.einsum("nij,nj->ni", R[sel], points[sel]) + t[sel] - self.centre[gs]
         G = np.concatenate([-_cross_matrix(a) / self.scale[gs][:, None, None],
                             np.broadcast_to(np.eye(3), (len(sel), 3, 3))], axis=2)
-        out[sel] = np.einsum("nij,njk,nlk->nil", G, self.theta[gs], G)
+        out[sel] = G @ self.theta[gs] @ G.transpose(0, 2, 1)
         # a plausible alternative motion makes a mixture (:func:`_mixture`)
         p, moved = points[sel], a + self.centre[gs]
         for k in range(ALTERNATIVES):
@@ -392,17 +411,16 @@ def _mixture(R: np.ndarray, t: np.ndarray, points: np.ndarray, moved: np.ndarray
     return 0.5 * np.einsum("ni,nj->nij", off, off)
 
 
-def _truncated_cost(y: np.ndarray, tau: np.ndarray, tree: cKDTree, tgt: np.ndarray,
-                    tgt_normals: np.ndarray,
+def _truncated_cost(y: np.ndarray, tau: np.ndarray, planes: Planes,
                     nearest: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Squared distance of each moved voxel ``y`` to the nearest target voxel's tangent
     plane, truncated at ``tau²`` (also where no target voxel lies within ``tau``).
     ``nearest``: the distances and indices of a search bounded by ``tau.max()``, if made."""
     d, j = nearest if nearest is not None else \
-        tree.query(y, k=1, distance_upper_bound=float(tau.max()), workers=-1)
+        planes.tree.query(y, k=1, distance_upper_bound=float(tau.max()), workers=-1)
     hit = d <= tau
     jj = np.where(hit, j, 0)
-    r = np.einsum("ij,ij->i", y - tgt[jj], tgt_normals[jj])
+    r = np.einsum("ij,ij->i", y, planes.normals[jj]) - planes.offset[jj]
     return np.where(hit, np.minimum(r * r, tau * tau), tau * tau)
 
 
@@ -412,7 +430,7 @@ def local_scatter(normals: np.ndarray, neighbours: np.ndarray,
     ids = np.column_stack([voxels, neighbours[voxels]]) if neighbours.shape[1] else voxels[:, None]
     ids = np.where(ids < len(normals), ids, voxels[:, None])
     nb = normals[ids]
-    return np.einsum("pki,pkj->pij", nb, nb) / ids.shape[1]
+    return np.matmul(nb.transpose(0, 2, 1), nb) / ids.shape[1]
 
 
 def calibrated(cov: np.ndarray, scatter: np.ndarray, residual_sd: np.ndarray,
@@ -423,12 +441,12 @@ def calibrated(cov: np.ndarray, scatter: np.ndarray, residual_sd: np.ndarray,
     out = np.full_like(cov, np.nan)
     ok = np.isfinite(cov).all(axis=(1, 2)) & np.isfinite(displacement).all(axis=1)
     lam, V = np.linalg.eigh(cov[ok])
-    q = np.einsum("nia,nij,nja->na", V, scatter[ok], V)
+    q = np.einsum("nia,nia->na", V, scatter[ok] @ V)
     extra = (RESIDUAL_FLOOR * residual_sd[ok]) ** 2 \
         + (RELATIVE_ERROR * np.linalg.norm(displacement[ok], axis=1)) ** 2
     lam = np.where((lam < FREE_VARIANCE) & (q >= LOCAL_MIN_SCATTER),
                    lam + extra[:, None], FREE_VARIANCE)
-    out[ok] = np.einsum("nik,nk,njk->nij", V, np.minimum(lam, FREE_VARIANCE), V)
+    out[ok] = (V * np.minimum(lam, FREE_VARIANCE)[:, None, :]) @ V.transpose(0, 2, 1)
     return out
 
 

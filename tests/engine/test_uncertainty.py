@@ -287,6 +287,32 @@ def test_the_alternatives_reach_widens_where_the_voxels_lie_sparser():
     np.testing.assert_array_equal(local_reach(xyz, nb[:, :0], 0.3), 0.3)
 
 
+def test_the_spacing_and_the_scatter_equal_their_plain_formulas():
+    """The median of three neighbour distances gives exactly what ``np.median`` gives,
+    the mean n nᵀ by matrix products what one einsum over all neighbours gives (ties, a
+    missing neighbour, float32 normals)."""
+    from dvf_geo.engine.sampling import local_reach
+
+    rng = np.random.default_rng(5)
+    xyz = np.round(rng.random((400, 3)) * 5, 1)             # many equal distances
+    nb = cKDTree(xyz).query(xyz, k=6)[1][:, 1:]
+    nb[::9, 2] = len(xyz)                                    # none there
+    d = np.linalg.norm(xyz[np.clip(nb[:, :3], 0, len(xyz) - 1)] - xyz[:, None], axis=2)
+    spacing = np.median(d, axis=1)
+    expected = 0.3 * np.maximum(spacing / np.median(spacing), 1.0)
+    np.testing.assert_array_equal(local_reach(xyz, nb, 0.3), expected)
+    for dtype in (np.float64, np.float32):
+        normals = rng.normal(size=(400, 3)).astype(dtype)
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        some = np.arange(0, 400, 3)
+        ids = np.column_stack([some, nb[some]])
+        ids = np.where(ids < len(normals), ids, some[:, None])
+        plain = np.einsum("pki,pkj->pij", normals[ids], normals[ids]) / ids.shape[1]
+        got = local_scatter(normals, nb, some)
+        assert got.dtype == plain.dtype
+        np.testing.assert_allclose(got, plain, rtol=0, atol=4 * np.finfo(dtype).eps)
+
+
 def test_a_smooth_part_of_a_rough_patch_leaves_the_in_plane_directions_free():
     """One motion over a bumpy half and a flat half: the bumps fix the whole motion, but the
     flat half's own neighbourhood verifies no shift along it, so its points keep only the
