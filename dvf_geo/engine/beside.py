@@ -26,9 +26,11 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from contextlib import contextmanager
 from typing import Callable
 
+from ..errors import ResourceError
 from ..parallel import two_free as _two_free
 
 _BOOT = ("import pickle, sys; sys.path[:], parent = pickle.load(sys.stdin.buffer); "
@@ -39,13 +41,15 @@ _PYTHON = re.compile(r"python[0-9.]*(\.exe)?", re.IGNORECASE)
 WATCH_SECONDS = 0.2
 _HELPER: _Helper | None = None
 _ENABLED = True
+#: The thread the helper is reserved for (:func:`reserved`), None: any thread's.
+_OWNER: int | None = None
 
 
 def enable(on: bool) -> None:
     """Allow (default) or forbid the helper process (the tests compare both)."""
     global _ENABLED
     _ENABLED = bool(on)
-    if not on:
+    if not on and _OWNER in (None, threading.get_ident()):   # not another thread's call
         _discard()
 
 
@@ -59,6 +63,19 @@ def allowed(on: bool):
         yield
     finally:
         enable(before)
+
+
+@contextmanager
+def reserved():
+    """Within the block, the helper takes only this thread's calls: another thread's
+    :class:`Beside` runs where it is (a series' pairs: one lane gives the helper whole pairs
+    while the other runs pairs here)."""
+    global _OWNER
+    before, _OWNER = _OWNER, threading.get_ident()
+    try:
+        yield
+    finally:
+        _OWNER = before
 
 
 class _Helper:
@@ -99,6 +116,8 @@ def helper() -> _Helper | None:
     """The helper process (started on first use, kept for the run), or None where it does
     not pay or is not allowed."""
     global _HELPER
+    if _OWNER not in (None, threading.get_ident()):
+        return None
     if not _ENABLED or not _two_free() or not _PYTHON.fullmatch(
             os.path.basename(sys.executable or "")):     # embedded (QGIS) or frozen
         return None
@@ -134,12 +153,18 @@ def _discard() -> None:
 atexit.register(_discard)               # the helper ends with this process, pipes closed
 
 
+class Abandoned(RuntimeError):
+    """A :class:`Beside` call stopped by :meth:`Beside.abandon` (or whose helper failed,
+    where it may not fall back) has no result."""
+
+
 class Beside:
     """``fn(*args)`` computed in the helper process if there is one, else (or if the helper
     fails) in this process when :meth:`result` is asked for. ``fn`` must be importable."""
 
     def __init__(self, fn: Callable, *args) -> None:
-        self._fn, self._args = fn, args
+        self._fn, self._args, self._abandoned = fn, args, False
+        self._guard = threading.Lock()
         self._helper = helper()
         if self._helper is not None and not self._helper.lock.acquire(blocking=False):
             self._helper = None                # busy (another thread's call): here
@@ -155,33 +180,115 @@ class Beside:
         return self._helper is not None
 
     def abandon(self) -> None:
-        """Stop the call: the helper is killed (a new one starts on next use)."""
-        if self._helper is not None:
-            self._helper.proc.kill()
+        """Stop the call: the helper is killed (a new one starts on next use); a thread
+        waiting for its :meth:`result` gets :class:`Abandoned`."""
+        self._abandoned = True
+        helper = self._helper
+        if helper is not None:
+            helper.proc.kill()
             self._release(broken=True)
 
     def _release(self, broken: bool = False) -> None:
-        if self._helper is not None:
-            self._helper.lock.release()
+        with self._guard:                      # abandon() and result() may both come here
+            helper, self._helper = self._helper, None
+        if helper is not None:
+            helper.lock.release()
             if broken:
                 _discard()
-        self._helper = None
 
     def __del__(self) -> None:
         if getattr(self, "_helper", None) is not None:    # abandoned: its answer unread
             self._release(broken=True)
 
-    def result(self):
-        """The result (computed here if the helper could not)."""
-        if self._helper is not None:
+    def result(self, fallback: bool = True):
+        """The result: computed here if the helper could not (``fallback``; else
+        :class:`Abandoned`), :class:`Abandoned` once :meth:`abandon` was called."""
+        helper = self._helper
+        if helper is not None:
             broken = False
             try:
-                return self._helper.answer()
+                return helper.answer()
             except (OSError, EOFError, pickle.UnpicklingError, TypeError, AttributeError):
                 broken = True                  # killed, or an answer not read whole: here
+            except ValueError:                 # its pipe closed under it by abandon()
+                if not self._abandoned:
+                    raise
             finally:
                 self._release(broken)
+        if self._abandoned or not fallback:
+            raise Abandoned("the call was abandoned" if self._abandoned else
+                            "the helper could not finish the call")
         return self._fn(*self._args)
+
+
+def in_two_lanes(todo: list, here: Callable, away: Callable[..., Beside], took: Callable
+                 ) -> tuple[list, bool]:
+    """Run the items of ``todo`` in two lanes that each take the next item as they finish
+    one: this thread's runs ``here(item)``, a second thread's hands ``away(item)`` (a
+    :class:`Beside`, the helper reserved for it) and gives its answer to ``took(item,
+    answer)``. What is left (items that did not fit their share, :class:`ResourceError`;
+    all of them where the helper cannot run), and whether the helper ran any. An error in
+    either lane stops both: the helper's item is abandoned."""
+    queue, lock, ready = deque(todo), threading.Lock(), threading.Event()
+    left: list = []
+    state: dict = {"job": None, "stop": False, "remote": False, "error": None}
+
+    def take():
+        with lock:
+            return queue.popleft() if queue and not state["stop"] else None
+
+    def lane() -> None:
+        with reserved():
+            ready.set()
+            try:
+                serve()
+            finally:
+                release()                         # the items' leftovers out of its memory
+
+    def serve() -> None:
+        while (item := take()) is not None:
+            job = away(item)
+            with lock:
+                state["job"], stop = job, state["stop"]
+            if stop or not job.remote:        # stopped, or no helper after all
+                job.abandon()
+                with lock:
+                    queue.appendleft(item)
+                return
+            try:
+                took(item, job.result(fallback=False))
+                state["remote"] = True
+            except ResourceError:
+                left.append(item)
+            except Abandoned:                 # stopped, or the helper lost: not here
+                with lock:
+                    queue.appendleft(item)
+                return
+            except BaseException as exc:      # the pair's own error: both lanes stop
+                with lock:
+                    state["error"], state["stop"] = exc, True
+                return
+
+    worker = threading.Thread(target=lane, daemon=True)
+    worker.start()
+    ready.wait()
+    try:
+        while (item := take()) is not None:
+            try:
+                here(item)
+            except ResourceError:
+                left.append(item)
+    except BaseException:
+        with lock:
+            state["stop"], job = True, state["job"]
+        if job is not None:
+            job.abandon()                         # the helper's item stops with this one
+        worker.join()
+        raise
+    worker.join()
+    if state["error"] is not None:
+        raise state["error"]
+    return left + list(queue), state["remote"]
 
 
 def _watch(parent: int) -> None:

@@ -32,8 +32,8 @@ from ..atomic import (
 )
 from ..config import RunConfig
 from ..dimensions import COVARIANCE_NAMES, DETERMINED_LIMIT, stored_covariance, trace_below
-from ..engine.beside import Beside, allowed, release
-from ..errors import InputError, ResourceError
+from ..engine.beside import Beside, allowed, helper, in_two_lanes
+from ..errors import InputError
 from ..io import read_points
 from ..io.stream import EpochFile
 from ..io.table import iso
@@ -179,13 +179,14 @@ def _pair_beside(epochs: tuple[Epoch, ...], a: int, b: int, out: Path, cfg: RunC
     return run_pair(epochs, a, b, out, cfg, frame, lines.append, silent, memory=memory), lines
 
 
-def _two_fit(epochs: tuple[Epoch, ...], two: list[tuple[int, int]], budget: int) -> bool:
-    """Whether two pairs estimated at once (each in one process) fit the budget: each
-    pair's estimate as one tile of its whole epochs (an upper bound on its tiles'; images
-    are not counted: a pair that does not fit its half fails before any work and runs again
-    alone)."""
-    counts = {i: EpochFile.open(epochs[i].file).count for pair in two for i in pair}
-    return sum(tile_bytes(counts[a], counts[b]) for a, b in two) <= budget
+def _two_fit(epochs: tuple[Epoch, ...], pairs: list[tuple[int, int]], budget: int) -> bool:
+    """Whether any two of ``pairs`` estimated at once (each in one process) fit the budget:
+    each pair's estimate as one tile of its whole epochs (an upper bound on its tiles';
+    images are not counted: a pair that does not fit its half fails before any work and
+    runs again alone)."""
+    counts = {i: EpochFile.open(epochs[i].file).count for pair in pairs for i in pair}
+    need = sorted((tile_bytes(counts[a], counts[b]) for a, b in pairs), reverse=True)
+    return sum(need[:2]) <= budget
 
 
 def _keep_prepared(out: Path, last: dict) -> None:
@@ -209,51 +210,39 @@ def _run_pairs_here(order: list[tuple[int, int]], epochs: tuple[Epoch, ...], out
                     scheduler: str | None, worker_memory: str, memory: str
                     ) -> tuple[dict, dict]:
     """Run the pairs in this process (their tiles here, or on Dask where asked for one
-    pair), two at a time where the engine's helper process is free and both fit the
-    budget: the first here, the second in the helper (each pair then in one process, in
-    half the budget; an epoch that both prepare is prepared by whichever comes first, the
+    pair), in two lanes where the engine's helper process is free and any two fit the
+    budget (:func:`.beside.in_two_lanes`: each pair then in one process, in half the
+    budget; an epoch that both lanes prepare is prepared by whichever comes first, the
     other waits for it). Their records and how."""
     records = {(a, b): r for a, b in order
                if (r := reused_pair(epochs, a, b, out, cfg, frame, log)) is not None}
     todo = [p for p in order if p not in records]
     budget = budget_bytes(parse_size(memory, "--memory"))
-    local = workers is None and scheduler is None
-    together = 1
 
-    def here(k: int, pair: tuple[int, int], share: str):
+    def here(pair: tuple[int, int], share: str) -> None:
+        k = sum(p in records for p in todo)       # finished in either lane
         sub = (lambda s, f: progress(f"pair {pair_name(*pair)}: {s}",
                                      0.9 * (k + f) / len(todo)))
         records[pair] = run_pair(epochs, *pair, out, cfg, frame, log, sub, workers=workers,
                                  scheduler=scheduler, worker_memory=worker_memory,
                                  memory=share)
 
-    for k in range(0, len(todo), 2):
-        two = todo[k:k + 2]
-        half = str(budget // 2)
-        job = Beside(_pair_beside, epochs, *two[1], out, cfg, frame, half) \
-            if len(two) == 2 and local and _two_fit(epochs, two, budget) else None
-        if job is None or not job.remote:    # no helper (one core, QGIS): one by one
-            for j, pair in enumerate(two):
-                here(k + j, pair, memory)
-            continue
-        together, alone = 2, []
-        try:
-            here(k, two[0], half)
-        except ResourceError:               # not in its half of the budget: alone, after
-            alone.append(two[0])
-        except BaseException:
-            job.abandon()                   # the helper's pair stops with this one
-            raise
-        try:
-            records[two[1]], lines = job.result()
-            for line in lines:
-                log(line)
-        except ResourceError:
-            alone.append(two[1])
-        finally:
-            release()                       # a pair's leftovers out of the helper's memory
-        for pair in alone:
-            here(k, pair, memory)
+    def away(pair: tuple[int, int]) -> Beside:
+        return Beside(_pair_beside, epochs, *pair, out, cfg, frame, str(budget // 2))
+
+    def took(pair: tuple[int, int], answer) -> None:
+        records[pair], lines = answer
+        for line in lines:
+            log(line)
+
+    together, alone = 1, todo
+    if len(todo) >= 2 and workers is None and scheduler is None \
+            and _two_fit(epochs, todo, budget) and helper() is not None:
+        alone, remote = in_two_lanes(todo, lambda pair: here(pair, str(budget // 2)),
+                                     away, took)
+        together = 2 if remote else 1
+    for pair in alone:                   # one by one: without a helper, or not in a half
+        here(pair, memory)
     return records, {"executor": "local", "pairs_in_parallel": together}
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from dvf_geo.engine import beside
-from dvf_geo.errors import InputError
+from dvf_geo.errors import InputError, ResourceError
 
 needs_two = pytest.mark.skipif(not beside._two_free(), reason="the helper needs two cores")
 
@@ -176,3 +176,87 @@ def test_arguments_that_do_not_pickle_are_computed_here():
 
 def _holds(parent: int, lock) -> tuple[bool, bool]:
     return os.getpid() != parent, lock is not None
+
+
+def _square_away(x, pause: float):
+    """An item of the lanes' tests in the helper: its square and where it ran."""
+    import time
+
+    time.sleep(pause)
+    if x == "no room":
+        raise ResourceError("does not fit its half of the budget")
+    if x == "bad":
+        raise InputError("bad item", "item.laz")
+    return x * x, os.getpid()
+
+
+class _Stop(Exception):
+    pass
+
+
+def _lanes(items, pause_here: float, pause_away: float, fail_here=None):
+    import threading
+
+    here_done, away_done, threads = [], {}, set()
+
+    def here(x):
+        import time
+
+        threads.add(threading.get_ident())
+        if x == fail_here:
+            raise _Stop()
+        if x == "no room":
+            raise ResourceError("does not fit its half of the budget")
+        time.sleep(pause_here)
+        here_done.append(x)
+
+    left, remote = beside.in_two_lanes(
+        list(items), here, lambda x: beside.Beside(_square_away, x, pause_away),
+        lambda x, answer: away_done.__setitem__(x, answer))
+    assert threads <= {threading.get_ident()}
+    return left, remote, here_done, away_done
+
+
+@needs_two
+def test_two_lanes_take_the_next_item_as_each_finishes():
+    """The lane in the helper (fast items) takes more of them than this process's (slow
+    ones); every item is done once, in one of them; what does not fit its share is left."""
+    beside.enable(True)
+    left, remote, here_done, away_done = _lanes(range(10), 0.6, 0.05)
+    assert left == [] and remote
+    assert sorted(here_done + list(away_done)) == list(range(10))
+    assert len(away_done) > len(here_done) >= 1
+    assert all(sq == x * x and pid != os.getpid() for x, (sq, pid) in away_done.items())
+    left, *_ = _lanes([1, "no room", 2, "no room", 3], 0.3, 0.3)
+    assert left == ["no room", "no room"]
+    assert beside.helper() is not None          # the reservation ended with the lanes
+
+
+@needs_two
+def test_an_error_in_either_lane_stops_both():
+    import time
+
+    beside.enable(True)
+    with pytest.raises(InputError, match="bad item"):
+        _lanes(["bad"] * 4, 0.5, 0.0)
+    t0 = time.perf_counter()
+    with pytest.raises(_Stop):                   # this lane's error: the helper's item killed
+        _lanes([0, 1, 2], 0.0, 60.0, fail_here=1)
+    assert time.perf_counter() - t0 < 20 and beside.helper_pid() is None
+
+
+def test_without_a_helper_one_lane_does_everything():
+    with beside.allowed(False):
+        left, remote, here_done, away_done = _lanes(range(4), 0.0, 0.0)
+    assert left == [] and not remote and sorted(here_done) == [0, 1, 2, 3] and not away_done
+
+
+@needs_two
+def test_a_result_that_may_not_fall_back_says_so():
+    beside.enable(True)
+    with pytest.raises(beside.Abandoned):
+        beside.Beside(_die_unless, os.getpid()).result(fallback=False)
+    pending = beside.Beside(_sleep, 60.0)
+    pending.abandon()
+    with pytest.raises(beside.Abandoned):
+        pending.result()
