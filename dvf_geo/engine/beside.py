@@ -226,9 +226,10 @@ def in_two_lanes(todo: list, here: Callable, away: Callable[..., Beside], took: 
     """Run the items of ``todo`` in two lanes that each take the next item as they finish
     one: this thread's runs ``here(item)``, a second thread's hands ``away(item)`` (a
     :class:`Beside`, the helper reserved for it) and gives its answer to ``took(item,
-    answer)``. What is left (items that did not fit their share, :class:`ResourceError`;
-    all of them where the helper cannot run), and whether the helper ran any. An error in
-    either lane stops both: the helper's item is abandoned."""
+    answer)``; where the helper cannot run (or is lost), this thread's lane does the rest.
+    What is left (items that did not fit their share, :class:`ResourceError`), and whether
+    the helper ran any. An error in either lane stops both: the helper's item is
+    abandoned."""
     queue, lock, ready = deque(todo), threading.Lock(), threading.Event()
     left: list = []
     state: dict = {"job": None, "stop": False, "remote": False, "error": None}
