@@ -227,6 +227,8 @@ def in_two_lanes(todo: list, here: Callable, away: Callable[..., Beside], took: 
     one: this thread's runs ``here(item)``, a second thread's hands ``away(item)`` (a
     :class:`Beside`, the helper reserved for it) and gives its answer to ``took(item,
     answer)``; where the helper cannot run (or is lost), this thread's lane does the rest.
+    Once the second lane has no item left, the helper, warm, serves this thread's item too;
+    it is ended when both are done.
     What is left (items that did not fit their share, :class:`ResourceError`), and whether
     the helper ran any. An error in either lane stops both: the helper's item is
     abandoned."""
@@ -239,12 +241,9 @@ def in_two_lanes(todo: list, here: Callable, away: Callable[..., Beside], took: 
             return queue.popleft() if queue and not state["stop"] else None
 
     def lane() -> None:
-        with reserved():
+        with reserved():                          # then warm for this lane's last item
             ready.set()
-            try:
-                serve()
-            finally:
-                release()                         # the items' leftovers out of its memory
+            serve()
 
     def serve() -> None:
         while (item := take()) is not None:
@@ -287,6 +286,7 @@ def in_two_lanes(todo: list, here: Callable, away: Callable[..., Beside], took: 
         worker.join()
         raise
     worker.join()
+    release()                                     # the items' leftovers out of its memory
     if state["error"] is not None:
         raise state["error"]
     return left + list(queue), state["remote"]
