@@ -49,7 +49,7 @@ def enable(on: bool) -> None:
     """Allow (default) or forbid the helper process (the tests compare both)."""
     global _ENABLED
     _ENABLED = bool(on)
-    if not on and _OWNER in (None, threading.get_ident()):   # not another thread's call
+    if not on and not _reserved_elsewhere():       # not another thread's call
         _discard()
 
 
@@ -76,6 +76,11 @@ def reserved():
         yield
     finally:
         _OWNER = before
+
+
+def _reserved_elsewhere() -> bool:
+    """Whether the helper is reserved for another thread than this one."""
+    return _OWNER not in (None, threading.get_ident())
 
 
 class _Helper:
@@ -116,9 +121,7 @@ def helper() -> _Helper | None:
     """The helper process (started on first use, kept for the run), or None where it does
     not pay or is not allowed."""
     global _HELPER
-    if _OWNER not in (None, threading.get_ident()):
-        return None
-    if not _ENABLED or not _two_free() or not _PYTHON.fullmatch(
+    if _reserved_elsewhere() or not _ENABLED or not _two_free() or not _PYTHON.fullmatch(
             os.path.basename(sys.executable or "")):     # embedded (QGIS) or frozen
         return None
     if _HELPER is not None and _HELPER.proc.poll() is not None:

@@ -218,6 +218,7 @@ def _run_pairs_here(order: list[tuple[int, int]], epochs: tuple[Epoch, ...], out
                if (r := reused_pair(epochs, a, b, out, cfg, frame, log)) is not None}
     todo = [p for p in order if p not in records]
     budget = budget_bytes(parse_size(memory, "--memory"))
+    half = str(budget // 2)                 # each pair's share where two run at once
 
     def here(pair: tuple[int, int], share: str) -> None:
         k = sum(p in records for p in todo)       # finished in either lane
@@ -228,7 +229,7 @@ def _run_pairs_here(order: list[tuple[int, int]], epochs: tuple[Epoch, ...], out
                                  memory=share)
 
     def away(pair: tuple[int, int]) -> Beside:
-        return Beside(_pair_beside, epochs, *pair, out, cfg, frame, str(budget // 2))
+        return Beside(_pair_beside, epochs, *pair, out, cfg, frame, half)
 
     def took(pair: tuple[int, int], answer) -> None:
         records[pair], lines = answer
@@ -238,8 +239,7 @@ def _run_pairs_here(order: list[tuple[int, int]], epochs: tuple[Epoch, ...], out
     together, alone = 1, todo
     if len(todo) >= 2 and workers is None and scheduler is None \
             and _two_fit(epochs, todo, budget) and helper() is not None:
-        alone, remote = in_two_lanes(todo, lambda pair: here(pair, str(budget // 2)),
-                                     away, took)
+        alone, remote = in_two_lanes(todo, lambda pair: here(pair, half), away, took)
         together = 2 if remote else 1
     for pair in alone:                   # one by one: without a helper, or not in a half
         here(pair, memory)
